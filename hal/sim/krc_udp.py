@@ -24,7 +24,9 @@ Pacing:
   missing too (``answered_after_physics``). Only answers later than that are misses (``missed``;
   arriving still later they are counted ``late_cmd`` and dropped). If the emulator itself falls
   more than one period behind, the schedule is shifted (counted in ``overruns``), never caught
-  up with a burst.
+  up with a burst; an MSR that left more than ``LATE_SEND_FRACTION`` T after its deadline
+  re-anchors the schedule on its actual send (``late_sends``), so the answer window is always
+  measured from the MSR the remote got: the emulator's own lateness is never charged to the remote.
 * ``lockstep``: MSR_{k+1} leaves as soon as MSR_k's answer has arrived and the period is
   integrated; the answer is given the fixed ``lockstep_latency_s`` (so the KRC's quality does not
   depend on host load and runs are reproducible). No answer within ``lockstep_timeout_s`` = miss.
@@ -72,6 +74,11 @@ RING = 1 << 16  # samples kept for the timing statistics
 STEP_MARGIN_NS = 300_000  # kept free before a deadline on top of the physics cost (at most 0.1 T)
 STEP_WINDOW = 100  # step costs the physics reserve is estimated from
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before an MSR deadline (select wakes up coarsely)
+#: realtime: an MSR sent later than this fraction of the period after its deadline re-anchors the
+#: schedule on the actual send (counted ``late_sends``). Measured without it (natural-inertia on the
+#: stack, load 7-9): a KRC miss whose MSR left 2.6 ms late had 0.86 ms of answer window left, and
+#: three such misses in a row (the remote answering in 2.5-3.4 ms) dropped the KRC to monitor mode
+LATE_SEND_FRACTION = 0.1
 
 
 @dataclass
@@ -136,6 +143,7 @@ class KrcUdpLink:
             "unexpected_cmd": 0,  # CMD answering an MSR never sent (future/unknown seq)
             "foreign_cmd": 0,  # valid CMD from another address than the remote's
             "overruns": 0,  # realtime: schedule shifted because the emulator was > 1 period late
+            "late_sends": 0,  # realtime: MSR sent > LATE_SEND_FRACTION T late, the period re-anchored on it
             "restarts": 0,
             "socket_errors": 0,
         }
@@ -151,6 +159,7 @@ class KrcUdpLink:
         #: realtime: time kept free before the next deadline for the physics of the period
         self._margin_ns = min(STEP_MARGIN_NS, self.period_ns // 10)
         self.step_reserve_ns = self._margin_ns
+        self._late_send_ns = int(LATE_SEND_FRACTION * self.period_ns)
 
     # ------------------------------------------------------------------ socket
     def open(self, any_port: bool = False) -> None:
@@ -198,6 +207,14 @@ class KrcUdpLink:
                 while time.monotonic_ns() < deadline_ns:
                     pass
             sent_ns = self._send_msr(deadline_ns)
+            if not lockstep and sent_ns - deadline_ns > self._late_send_ns:
+                # the emulator itself sent late (its own physics or the host): re-anchor the period on
+                # the actual send, so the remote keeps its whole answer window (a real KRC never
+                # sends late; charging its lateness to the remote dropped command mode, see below)
+                shift = sent_ns - deadline_ns
+                t0 += shift
+                deadline_ns = sent_ns
+                self.counters["late_sends"] += 1
             if lockstep:
                 answer_deadline = sent_ns + int(self.config.lockstep_timeout_s * 1e9)
             else:

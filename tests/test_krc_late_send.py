@@ -1,0 +1,103 @@
+"""The emulated KRC's own lateness is not charged to the remote (realtime pacing).
+
+In-process: :class:`KrcUdpLink` (a real :class:`LwrEmulator`, real UDP on loopback) in a thread, a
+:class:`FriRemoteBackend` in this thread answering every MSR 2.2 ms after it arrived (the stack's
+end-to-end answer time under load). Every 10th period the emulator stalls after its physics
+(``on_period`` sleeps 5.5 ms: a host hiccup, or physics that ran long), so that period's MSR
+leaves ~3 ms late. Measured on the stack before the fix: such a late MSR had 0.86 ms of answer
+window left, the remote's answer missed it, and three of those in a row put the KRC into monitor
+mode in the middle of an experiment's push (the controller then restarted and re-captured its
+reference: natural-inertia 6.9 % instead of 2-3 %).
+
+The same run is made twice: with the re-anchoring disabled every stall costs a miss (the test
+would have caught the defect); with it, the answer window is measured from the actual send and the
+stalls cost nothing. The margins (≥ half of the stalls missed without, ≤ a quarter of them with)
+hold on a loaded 2-core host: a stall is 5.5 ms of sleep, far above scheduling noise.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from anycontact.common import rt
+from anycontact.hal.fri.profiles import torque_command
+from anycontact.hal.fri.remote import FriRemoteBackend
+from anycontact.hal.interface import Command
+from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
+from anycontact.hal.sim.krc_udp import KrcLinkConfig, KrcUdpLink
+from anycontact.launcher.supervisor import free_udp_port
+
+pytestmark = pytest.mark.integration
+
+PERIOD = 0.005
+CYCLES = 400  # 2 s of KRC time
+STALL_EVERY = 10
+STALL_S = 5.5e-3
+ANSWER_AFTER_S = 2.2e-3
+RT_PRIORITY = 20  # both threads SCHED_FIFO when permitted (the FRI tests' level), else as they are
+
+
+def _run(reanchor: bool) -> dict:
+    krc_port = free_udp_port()
+    remote = FriRemoteBackend("127.0.0.1", 0, disconnect_periods=20, krc_address=("127.0.0.1", krc_port))
+    remote.open()
+    periods = [0]
+
+    def stall(_emu) -> None:
+        periods[0] += 1
+        if periods[0] > 20 and periods[0] % STALL_EVERY == 0:
+            time.sleep(STALL_S)
+
+    emu = LwrEmulator(EmulatorConfig(period_s=PERIOD))
+    link = KrcUdpLink(emu, KrcLinkConfig(remote=("127.0.0.1", remote.port), bind=("127.0.0.1", krc_port),
+                                         pacing="realtime"), on_period=stall)
+    if not reanchor:
+        link._late_send_ns = 1 << 62  # the behaviour before: the window stays on the missed schedule
+    report: dict = {}
+
+    def krc() -> None:
+        rt.apply_thread_realtime(None, RT_PRIORITY + 1)
+        report.update(link.run(cycles=CYCLES))
+
+    worker = threading.Thread(target=krc, daemon=True)
+    saved = rt.save_thread_scheduling()
+    rt.apply_thread_realtime(None, RT_PRIORITY)
+    cmd, tau = Command(), np.zeros(7)
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(2e-4)  # two threads of one process: hand the GIL over promptly
+    try:
+        worker.start()
+        n = 0
+        while n < CYCLES:
+            m = remote.receive(30.0 if n == 0 else 1.0)
+            if m is None:
+                break
+            time.sleep(max(0.0, ANSWER_AFTER_S - (time.monotonic_ns() - m.recv_ns) * 1e-9))
+            remote.send(torque_command(cmd, m, tau))
+            n += 1
+        worker.join(timeout=30.0)
+    finally:
+        sys.setswitchinterval(old_switch)
+        rt.restore_thread_scheduling(saved)
+        link.stop()
+        worker.join(timeout=5.0)
+        link.close()
+        remote.close()
+    assert not worker.is_alive()
+    return report
+
+
+def test_a_late_msr_keeps_its_whole_answer_window():
+    stalls = (CYCLES - 20) // STALL_EVERY
+    before = _run(reanchor=False)["counters"]
+    after = _run(reanchor=True)["counters"]
+    print(f"\nstalls {stalls}: without re-anchoring {before}\nwith {after}")
+    assert before["late_sends"] == 0
+    assert before["missed"] >= stalls // 2, "the stalls should have cost misses without the re-anchoring"
+    assert after["late_sends"] >= stalls // 2
+    assert after["missed"] <= stalls // 4, after
