@@ -118,3 +118,55 @@ def test_timing_report_blames_the_overrunning_segment() -> None:
     seg = r["segments_used_cycles"]
     assert seg["est"]["p50_us"] == 500 and seg["end_to_end"]["p50_us"] == 2450
     assert [c["seq"] for c in r["missed_cycles_us"]] == [40, 70]
+
+
+def _natural_rec(exp) -> Recording:
+    """V-A as the law would do it: during every hold x_c − x_d = F/K_p exactly."""
+    from anycontact.experiments.definitions import contact_windows
+
+    n = round(exp.duration_s / DT)
+    rec = Recording.allocate(n, 7)
+    rec.t[:] = np.arange(n) * DT
+    rec.x_d[:] = 0.0
+    rec.x_c[:] = 0.0
+    K_p = float(exp.request["impedance"]["K_p"])
+    for c, (t0, _, _, t_end) in zip(exp.contacts, contact_windows(exp), strict=True):
+        i = (rec.t >= t0) & (rec.t <= t_end)
+        F = float(c["force"]) * np.asarray(c["direction"], float)
+        rec.F_true[i] = rec.F_hat[i] = F
+        rec.x_c[i] = F / K_p
+    return rec
+
+
+def test_a_krc_command_mode_loss_is_named_not_a_silent_error() -> None:
+    """Measured on the stack (real time): the KRC dropped to monitor mode for 1 s in the middle of
+    V-A's last hold; back in command mode the controller re-captured x_d where the arm was, and the
+    check printed a 6.9 % error with 0 fallback cycles. The check must say what happened: every
+    cycle after the loss in that contact is disturbed (the window fails on its share, with the lost
+    cycles counted), while the contacts before it are judged as usual."""
+    from anycontact.common.robot_params import load_robot_params
+    from anycontact.experiments.checks import check_natural
+    from anycontact.experiments.definitions import EXPERIMENTS
+
+    exp = EXPERIMENTS["natural-inertia"]
+    params = load_robot_params("lwr4")
+    rec = _natural_rec(exp)
+    assert check_natural(exp, rec, params)["passed"]
+    lost = (rec.t >= 12.3) & (rec.t < 13.3)
+    rec.command_lost[lost] = True
+    after = rec.t >= 13.3
+    rec.x_d[after] += 0.07 * rec.x_c[after]  # the re-captured reference: 7 % of the push's displacement
+    r = check_natural(exp, rec, params)
+    last = r["pushes"][-1]
+    assert not r["passed"] and not last["passed"]
+    assert last["krc_command_lost_cycles"] == lost.sum() and last["undisturbed_share"] == 0.0
+    assert all(p["passed"] and p["krc_command_lost_cycles"] == 0 for p in r["pushes"][:-1])
+
+
+def test_static_force_after_a_command_mode_loss_is_not_judged() -> None:
+    rec = _rec()
+    rec.command_lost[100:140] = True
+    s = _static_force(rec, 1.9, 15.0, since=0.0)
+    assert not s["passed"] and s["krc_command_lost_cycles"] == 40 and s["undisturbed_share"] == 0.0
+    s = _static_force(rec, 1.9, 15.0, since=0.8)  # a loss before this contact began: judged as usual
+    assert s["passed"] and s["krc_command_lost_cycles"] == 0

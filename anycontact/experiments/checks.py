@@ -41,12 +41,15 @@ def check_natural(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
     for c, (t0, _, t_hold, _) in zip(exp.contacts, contact_windows(exp), strict=True):
         i_all = _idx(rec, t_hold - V_A_WINDOW_S, t_hold)
         # the law's steady state: not within IMPEDANCE_SETTLE_S of a robot-fallback cycle (stack)
-        dist = _disturbed(rec, i_all, IMPEDANCE_SETTLE_S)
+        # and nothing after a KRC command-mode loss during this contact (the reference is a new one)
+        dist = _disturbed(rec, i_all, IMPEDANCE_SETTLE_S, since=t0)
         i = i_all[~dist]
         share = float(len(i) / max(len(i_all), 1))
+        lost = _command_lost_cycles(rec, _idx(rec, t0, t_hold))
         if not i.size:
             items.append({"link": c["link"], "t_start": t0, "undisturbed_share": 0.0,
-                          "fallback_cycles": int(rec.fallback[i_all].sum()), "passed": False})
+                          "fallback_cycles": int(rec.fallback[i_all].sum()), "krc_command_lost_cycles": lost,
+                          "passed": False})
             continue
         disp = np.nanmean(rec.x_c[i] - rec.x_d[i], axis=0)
         F = rec.F_true[i].mean(axis=0)
@@ -56,7 +59,8 @@ def check_natural(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
         items.append({"link": c["link"], "t_start": t0, "force_true_N": F.round(4).tolist(),
                       "force_hat_N": Fh.round(4).tolist(), "displacement_m": disp.round(6).tolist(),
                       "expected_F_over_Kp_m": want.round(6).tolist(), "rel_error": round(err, 5),
-                      "fallback_cycles": int(rec.fallback[i_all].sum()), "undisturbed_share": round(share, 3),
+                      "fallback_cycles": int(rec.fallback[i_all].sum()), "krc_command_lost_cycles": lost,
+                      "undisturbed_share": round(share, 3),
                       "passed": bool(err <= 0.05 and share >= MIN_UNDISTURBED_SHARE)})
     return {"check": "steady-state displacement = F/K_p within 5 %", "tolerance": 0.05, "pushes": items,
             "passed": all(x["passed"] for x in items)}
@@ -74,18 +78,26 @@ def check_modified(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
     wins = contact_windows(exp)
     items = []
     dt = float(np.median(np.diff(rec.t)))
-    for k, (c, (_, _, _, t_rel)) in enumerate(zip(exp.contacts, wins, strict=True)):
+    for k, (c, (t_c, _, _, t_rel)) in enumerate(zip(exp.contacts, wins, strict=True)):
         axis = int(np.argmax(np.abs(c["direction"])))
         t_next = wins[k + 1][0] if k + 1 < len(wins) else rec.t[-1]
         i = _idx(rec, t_rel + 0.05, min(t_rel + 2.5, t_next - 0.05))
         # a robot-fallback cycle (stack only) is a 5 ms torque gap, a forcing input the second-order
         # model does not have: the fit leaves out the samples from it until FIT_SKIP_AFTER_FALLBACK_S
         # later (the response before and after is the same free system's)
-        skip = _disturbed(rec, i, FIT_SKIP_AFTER_FALLBACK_S)
+        # (and everything after a KRC command-mode loss since the push began: a restarted controller)
+        skip = _disturbed(rec, i, FIT_SKIP_AFTER_FALLBACK_S, since=t_c)
         wn0, z0 = eq13(K_p[axis, axis], K_d[axis, axis], M_d[axis, axis])
         item: dict[str, Any] = {"axis": "xyz"[axis], "M_d": M_d[axis, axis], "omega_n_eq13": round(wn0, 4),
                                 "zeta_eq13": round(z0, 4), "fallback_cycles": int(rec.fallback[i].sum()),
-                                "samples_skipped": int(skip.sum())}
+                                "samples_skipped": int(skip.sum()),
+                                "krc_command_lost_cycles": _command_lost_cycles(rec, _idx(rec, t_c, rec.t[i[-1]])
+                                                                                if i.size else i)}
+        after_loss = _after_command_loss(rec, i, t_c)
+        if i.size and after_loss.mean() > 1.0 - MIN_UNDISTURBED_SHARE:  # not this push's free response
+            item.update({"passed": False, "undisturbed_share": round(float(1.0 - after_loss.mean()), 3)})
+            items.append(item)
+            continue
         y = rec.err[i, axis]
         wn, zeta = fit_second_order(y, dt, valid=~skip)
         e_w, e_z = rel_err(wn, wn0), rel_err(zeta, z0)
@@ -111,27 +123,53 @@ FALLBACK_SETTLE_S = 0.1
 MIN_UNDISTURBED_SHARE = 0.5
 
 
-def _disturbed(rec, i: np.ndarray, settle_s: float = FALLBACK_SETTLE_S) -> np.ndarray:
-    """Mask over the cycles ``i``: a robot-fallback cycle or less than ``settle_s`` after one."""
+def _disturbed(rec, i: np.ndarray, settle_s: float = FALLBACK_SETTLE_S, since: float | None = None) -> np.ndarray:
+    """Mask over the cycles ``i``: a robot-fallback cycle or less than ``settle_s`` after one; with
+    ``since`` (the contact's start [s]) also every cycle after a KRC command-mode loss (stack only)
+    at or after ``since`` (:func:`_after_command_loss`)."""
+    out = np.zeros(len(i), dtype=bool) if since is None else _after_command_loss(rec, i, since)
     fb_t = rec.t[np.flatnonzero(rec.fallback)]
     if not fb_t.size:
-        return np.zeros(len(i), dtype=bool)
+        return out
     t = rec.t[i]
     k = np.searchsorted(fb_t, t + 1e-9, side="right") - 1  # latest fallback at or before each cycle
-    return (k >= 0) & (t - fb_t[np.maximum(k, 0)] < settle_s)
+    return out | ((k >= 0) & (t - fb_t[np.maximum(k, 0)] < settle_s))
 
 
-def _static_force(rec, t_hold: float, target: float, span: float = 1.0, tol: float = 0.5) -> dict[str, Any]:
+def _after_command_loss(rec, i: np.ndarray, since: float) -> np.ndarray:
+    """Mask over the cycles ``i``: the KRC left torque command mode at or after ``since`` [s] and at
+    or before the cycle. When command mode comes back the controller restarts (a new hold, a new
+    contact reference x_d captured mid-push, the force law from its free phase): what follows is not
+    the contact the experiment set up, however long after the loss (measured on the stack in real
+    time: a 1 s controlled stop in the middle of V-A's link-5 hold re-captured x_d 22 mm down,
+    6.9 % instead of 2-3 %)."""
+    lost = getattr(rec, "command_lost", None)
+    if lost is None or not lost.any():
+        return np.zeros(len(i), dtype=bool)
+    j = np.flatnonzero(lost & (rec.t >= since - 1e-9))
+    if not j.size:
+        return np.zeros(len(i), dtype=bool)
+    return rec.t[i] >= rec.t[j[0]] - 1e-9
+
+
+def _command_lost_cycles(rec, i: np.ndarray) -> int:
+    lost = getattr(rec, "command_lost", None)
+    return int(lost[i].sum()) if lost is not None and i.size else 0
+
+
+def _static_force(rec, t_hold: float, target: float, span: float = 1.0, tol: float = 0.5,
+                  since: float | None = None) -> dict[str, Any]:
     """|F| against ``target`` over the last ``span`` s of a hold: the paper's static contact.
 
     The bound ``tol`` is judged on the cycles the controller's law commanded, excluding the
     FALLBACK_SETTLE_S after each robot-fallback cycle (a fabric deadline miss, counted and reported
-    here and in summary.json ``timing``); the maximum over all cycles is reported as well
+    here and in summary.json ``timing``) and every cycle after a KRC command-mode loss since the
+    contact's start ``since``; the maximum over all cycles is reported as well
     (``max_abs_err_hat_all_N``). Without fallbacks (rigid, emulator) both are the same."""
     i = _idx(rec, t_hold - span, t_hold)
     fh = np.linalg.norm(rec.F_hat[i], axis=1)
     ft = np.linalg.norm(rec.F_true[i], axis=1)
-    dist = _disturbed(rec, i)
+    dist = _disturbed(rec, i, since=since)
     keep = ~dist
     share = float(keep.mean()) if i.size else 0.0
     err_h = np.abs(fh - target)
@@ -140,6 +178,7 @@ def _static_force(rec, t_hold: float, target: float, span: float = 1.0, tol: flo
            "max_abs_err_true_N": round(float(np.abs(ft[keep] - target).max()), 4) if keep.any() else None,
            "mean_hat_N": round(float(fh.mean()), 4), "mean_true_N": round(float(ft.mean()), 4),
            "fallback_cycles": int(rec.fallback[i].sum()), "excluded_after_fallback": int(dist.sum()),
+           "krc_command_lost_cycles": _command_lost_cycles(rec, _idx(rec, since, t_hold) if since is not None else i),
            "undisturbed_share": round(share, 3),
            "max_abs_err_hat_all_N": round(float(err_h.max()), 4),
            "max_abs_err_true_all_N": round(float(np.abs(ft - target).max()), 4)}
@@ -163,8 +202,8 @@ def _inside_box(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
 
 def check_drift(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
     """V-C: regulation when pushed along Y; drift along Y when pushed along X; the guard stops it in the box."""
-    (_, _, h1, _), (t2, _, _, e2) = contact_windows(exp)
-    static = _static_force(rec, h1, 15.0)
+    (t1, _, h1, _), (t2, _, _, e2) = contact_windows(exp)
+    static = _static_force(rec, h1, 15.0, since=t1)
     trip = int(np.argmax(rec.tripped)) if rec.tripped.any() else None
     t_trip = float(rec.t[trip]) if trip is not None else None
     i = _idx(rec, t2, t_trip if t_trip is not None else e2)
@@ -185,8 +224,8 @@ def check_compatible(exp: Experiment, rec, params: RobotParams) -> dict[str, Any
     """V-D: |F̂ − 15| ≤ 0.5 N static on every link; the robot follows a receding hand; re-contacts handled."""
     wins = contact_windows(exp)
     statics = []
-    for c, (_, _, h, _) in zip(exp.contacts, wins, strict=True):
-        s = {"link": c["link"], **_static_force(rec, h, 15.0)}
+    for c, (t_c, _, h, _) in zip(exp.contacts, wins, strict=True):
+        s = {"link": c["link"], **_static_force(rec, h, 15.0, since=t_c)}
         statics.append(s)
     # the receding contact: the one with the longest release
     k = int(np.argmax([w[3] - w[2] for w in wins]))

@@ -54,6 +54,10 @@ class Recording:
     #: the robot service replaced the controller's command for this cycle with its deadline
     #: fallback (zero added torque + joint damping); only the stack backend has such cycles
     fallback: np.ndarray
+    #: the KRC was not in torque command mode in this cycle although the run had started in it (a
+    #: controlled stop of the KRC, e.g. FRI quality UNACCEPTABLE after > 2 answers missed in a row);
+    #: the controller restarts when command mode is back. Only the stack backend has such cycles
+    command_lost: np.ndarray
     phase: list[str] = field(default_factory=list)
     trip_reason: str = ""
     counters: dict[str, int] = field(default_factory=dict)
@@ -68,7 +72,7 @@ class Recording:
         nan3 = np.full((n, 3), np.nan)
         return cls(z(n), z((n, N)), z((n, N)), z((n, N)), z((n, N)), z((n, 3)), z((n, 3)), z((n, 3)),
                    nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy(), nan3.copy(), z(n, dtype=int), z(n, dtype=int),
-                   z(n, dtype=bool), z(n, dtype=bool), z(n, dtype=bool))
+                   z(n, dtype=bool), z(n, dtype=bool), z(n, dtype=bool), z(n, dtype=bool))
 
     def record_controller(self, k: int, ctrl: Any, mode: str, detected: bool, tripped: bool) -> None:
         """Cycle ``k``'s controller side: F_d, the contact point it controls (while a contact law

@@ -388,12 +388,17 @@ def _recording(params, exp, controller_table, ests, cmds, gts, timing, n, t0: fl
         rec.record_controller(k, law.ctrl, law_cfg_mode, inp.detected, stage.safety.tripped)
         tm = timing.get(e.seq)
         rec.fallback[k] = tm is not None and tm.commanding and not tm.deadline_met
+        rec.command_lost[k] = not st.in_torque_mode
         if tm is None:
             no_timing += 1
     rec.trip_reason = stage.safety.reason
     rec.counters = {**law.ctrl.counters, **{f"safety_{a}": b for a, b in stage.safety.counters.items()},
                     "estimates": len(ests), "estimates_expected": n, "commands_missing": missing,
                     "timing_missing": no_timing, "fallback_cycles": int(rec.fallback.sum()),
+                    # KRC controlled stops during the run (torque command mode lost), and their cycles
+                    "krc_command_losses": int(np.count_nonzero(np.diff(rec.command_lost.astype(np.int8)) == 1)
+                                              + int(rec.command_lost[:1].sum())),
+                    "krc_command_lost_cycles": int(rec.command_lost.sum()),
                     "ground_truth": len(gts),
                     "replay_max_tau_diff_nm_x1e6": int(1e6 * max(diffs)) if diffs else -1}
     return rec
