@@ -17,9 +17,11 @@ hold on a loaded 2-core host: a stall is 5.5 ms of sleep, far above scheduling n
 
 from __future__ import annotations
 
+import select
 import sys
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -28,6 +30,7 @@ from anycontact.common import rt
 from anycontact.hal.fri.profiles import torque_command
 from anycontact.hal.fri.remote import FriRemoteBackend
 from anycontact.hal.interface import Command
+from anycontact.hal.sim import krc_udp
 from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
 from anycontact.hal.sim.krc_udp import KrcLinkConfig, KrcUdpLink
 from anycontact.launcher.supervisor import free_udp_port
@@ -39,10 +42,14 @@ CYCLES = 400  # 2 s of KRC time
 STALL_EVERY = 10
 STALL_S = 5.5e-3
 ANSWER_AFTER_S = 2.2e-3
+FREEZE_S = 12e-3  # a host stall: 2.4 periods, the 10-45 ms stalls measured on the stack were longer
 RT_PRIORITY = 20  # both threads SCHED_FIFO when permitted (the FRI tests' level), else as they are
 
 
-def _run(reanchor: bool) -> dict:
+def _run(reanchor: bool, freeze_every: int = 0) -> dict:
+    """One run; ``freeze_every``: every n-th MSR the whole host "freezes" for FREEZE_S from its
+    arrival: the remote answers only then, and the KRC's waits do not return before (the select of
+    :mod:`anycontact.hal.sim.krc_udp` oversleeps, as when the kernel throttles or the VM stops)."""
     krc_port = free_udp_port()
     remote = FriRemoteBackend("127.0.0.1", 0, disconnect_periods=20, krc_address=("127.0.0.1", krc_port))
     remote.open()
@@ -50,14 +57,23 @@ def _run(reanchor: bool) -> dict:
 
     def stall(_emu) -> None:
         periods[0] += 1
-        if periods[0] > 20 and periods[0] % STALL_EVERY == 0:
+        if not freeze_every and periods[0] > 20 and periods[0] % STALL_EVERY == 0:
             time.sleep(STALL_S)
 
     emu = LwrEmulator(EmulatorConfig(period_s=PERIOD))
     link = KrcUdpLink(emu, KrcLinkConfig(remote=("127.0.0.1", remote.port), bind=("127.0.0.1", krc_port),
                                          pacing="realtime"), on_period=stall)
-    if not reanchor:
-        link._late_send_ns = 1 << 62  # the behaviour before: the window stays on the missed schedule
+    if not reanchor:  # the behaviour before: the window stays on the missed schedule, stalls uncounted
+        link._late_send_ns = 1 << 62
+    freeze_until = [0]
+    real_select = krc_udp.select.select
+
+    def host_select(r, w, x, timeout):
+        ready = real_select(r, w, x, timeout) if freeze_until[0] <= time.monotonic_ns() else ([], [], [])
+        left = (freeze_until[0] - time.monotonic_ns()) * 1e-9
+        if left > 0.0 and not ready[0]:
+            time.sleep(left)  # frozen (also when the freeze began during the wait): back only with the host
+        return ready
     report: dict = {}
 
     def krc() -> None:
@@ -71,17 +87,24 @@ def _run(reanchor: bool) -> dict:
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(2e-4)  # two threads of one process: hand the GIL over promptly
     try:
+        if freeze_every:
+            krc_udp.select = types.SimpleNamespace(select=host_select)
         worker.start()
         n = 0
         while n < CYCLES:
             m = remote.receive(30.0 if n == 0 else 1.0)
             if m is None:
                 break
-            time.sleep(max(0.0, ANSWER_AFTER_S - (time.monotonic_ns() - m.recv_ns) * 1e-9))
+            wait = ANSWER_AFTER_S
+            if freeze_every and n > 20 and n % freeze_every == 0:
+                wait = FREEZE_S
+                freeze_until[0] = m.recv_ns + int(FREEZE_S * 1e9)
+            time.sleep(max(0.0, wait - (time.monotonic_ns() - m.recv_ns) * 1e-9))
             remote.send(torque_command(cmd, m, tau))
             n += 1
         worker.join(timeout=30.0)
     finally:
+        krc_udp.select = select
         sys.setswitchinterval(old_switch)
         rt.restore_thread_scheduling(saved)
         link.stop()
@@ -101,3 +124,18 @@ def test_a_late_msr_keeps_its_whole_answer_window():
     assert before["missed"] >= stalls // 2, "the stalls should have cost misses without the re-anchoring"
     assert after["late_sends"] >= stalls // 2
     assert after["missed"] <= stalls // 4, after
+
+
+def test_a_host_stall_of_both_ends_is_not_charged_to_the_remote():
+    """Every 20th MSR the host freezes for 12 ms (KRC and remote alike; measured on the stack: 10-45
+    ms stalls, three misses in a row, the KRC left command mode mid-push). The KRC's clock stops
+    while it was not running: no miss, each freeze counted as a stall. Without it, every freeze
+    costs at least one miss."""
+    freezes = (CYCLES - 20) // 20
+    before = _run(reanchor=False, freeze_every=20)["counters"]
+    after = _run(reanchor=True, freeze_every=20)["counters"]
+    print(f"\nfreezes {freezes}: without {before}\nwith {after}")
+    assert before["stalls"] == 0
+    assert before["missed"] >= freezes // 2, "the freezes should have cost misses without the stall handling"
+    assert after["stalls"] >= freezes // 2
+    assert after["missed"] <= freezes // 4, after

@@ -25,8 +25,11 @@ Pacing:
   arriving still later they are counted ``late_cmd`` and dropped). If the emulator itself falls
   more than one period behind, the schedule is shifted (counted in ``overruns``), never caught
   up with a burst; an MSR that left more than ``LATE_SEND_FRACTION`` T after its deadline
-  re-anchors the schedule on its actual send (``late_sends``), so the answer window is always
-  measured from the MSR the remote got: the emulator's own lateness is never charged to the remote.
+  re-anchors the schedule on its actual send (``late_sends``), and a wait for the answer from which
+  this process woke up that late (the host did not run it) stops the KRC's clock for as long and
+  goes on waiting (``stalls``): the emulator's own lateness is never charged to the remote. (Measured
+  on the stack: whole-host stalls of 10-45 ms — the kernel's RT throttling, the VM — froze the KRC
+  and the remote alike, and the KRC counted three misses in a row and left command mode.)
 * ``lockstep``: MSR_{k+1} leaves as soon as MSR_k's answer has arrived and the period is
   integrated; the answer is given the fixed ``lockstep_latency_s`` (so the KRC's quality does not
   depend on host load and runs are reproducible). No answer within ``lockstep_timeout_s`` = miss.
@@ -144,6 +147,7 @@ class KrcUdpLink:
             "foreign_cmd": 0,  # valid CMD from another address than the remote's
             "overruns": 0,  # realtime: schedule shifted because the emulator was > 1 period late
             "late_sends": 0,  # realtime: MSR sent > LATE_SEND_FRACTION T late, the period re-anchored on it
+            "stalls": 0,  # realtime: answer waits this process woke from that late, the clock stopped as long
             "restarts": 0,
             "socket_errors": 0,
         }
@@ -160,6 +164,7 @@ class KrcUdpLink:
         self._margin_ns = min(STEP_MARGIN_NS, self.period_ns // 10)
         self.step_reserve_ns = self._margin_ns
         self._late_send_ns = int(LATE_SEND_FRACTION * self.period_ns)
+        self._stalled_ns = 0  # realtime: how much later than asked this process woke in the current wait
 
     # ------------------------------------------------------------------ socket
     def open(self, any_port: bool = False) -> None:
@@ -220,7 +225,17 @@ class KrcUdpLink:
             else:
                 answer_deadline = self._answer_deadline(deadline_ns)
                 self.window_ns[self.counters["msr_sent"] % RING] = answer_deadline - deadline_ns
+            self._stalled_ns = 0
+            stopped_ns = 0  # this period's KRC clock stops (the host stalled this process)
             got_ns = self._service_until(answer_deadline, self.seq)
+            while got_ns is None and not lockstep and self._stalled_ns and not self._stop.is_set():
+                # this process was not running while it waited (the host stalled it): its clock
+                # stops for as long, and the remote gets the time back (it was stalled too, or answers now)
+                t0, answer_deadline, stopped_ns = t0 + self._stalled_ns, answer_deadline + self._stalled_ns, \
+                    stopped_ns + self._stalled_ns
+                self._stalled_ns = 0
+                self.counters["stalls"] += 1
+                got_ns = self._service_until(answer_deadline, self.seq)
             t_step = time.monotonic_ns()
             if got_ns is None and lockstep:
                 self.counters["missed"] += 1
@@ -230,7 +245,12 @@ class KrcUdpLink:
                 # still comes before the next MSR is in time for FRI's statistics, not applied
                 self.emulator.step(None, None, record=False)
                 step_cost = time.monotonic_ns() - t_step
+                self._stalled_ns = 0
                 late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
+                while late_ns is None and self._stalled_ns and not self._stop.is_set():
+                    t0, stopped_ns, self._stalled_ns = t0 + self._stalled_ns, stopped_ns + self._stalled_ns, 0
+                    self.counters["stalls"] += 1
+                    late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
                 if late_ns is None:
                     self.counters["missed"] += 1
                     self.emulator.record_answer(None)
@@ -239,10 +259,10 @@ class KrcUdpLink:
                     self.counters["answered_after_physics"] += 1
                     self.rtt_ns[self._n_rtt % RING] = late_ns - sent_ns
                     self._n_rtt += 1
-                    self.emulator.record_answer((late_ns - sent_ns) * 1e-9, self._answer)
+                    self.emulator.record_answer((late_ns - sent_ns - stopped_ns) * 1e-9, self._answer)
             else:
                 self.counters["answered"] += 1
-                lat = self.config.lockstep_latency_s if lockstep else (got_ns - sent_ns) * 1e-9
+                lat = self.config.lockstep_latency_s if lockstep else (got_ns - sent_ns - stopped_ns) * 1e-9
                 self.rtt_ns[self._n_rtt % RING] = got_ns - sent_ns
                 self._n_rtt += 1
                 self.emulator.step(self._answer, lat)
@@ -327,11 +347,16 @@ class KrcUdpLink:
             for t in (self.msr_channel.next_due_ns(), self.cmd_channel.next_due_ns()):
                 if t is not None and t < wake:
                     wake = t
-            timeout = max(0.0, (wake - now) * 1e-9)
+            timeout = min(max(0.0, (wake - now) * 1e-9), 0.05)
             try:
-                readable, _, _ = select.select((sock,), (), (), min(timeout, 0.05))
+                readable, _, _ = select.select((sock,), (), (), timeout)
             except (OSError, ValueError):
                 return None
+            if not readable:  # woke up late: the host kept this process from running, for up to
+                # the whole wait (when in it the stall began is unknown: the remote is given it all back)
+                woke = time.monotonic_ns()
+                if woke - (now + int(timeout * 1e9)) > self._late_send_ns:
+                    self._stalled_ns += woke - now
             if readable:
                 self._receive_all(want_seq)
                 if self._got_ns is not None:
