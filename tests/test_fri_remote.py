@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -295,6 +296,32 @@ def test_unanswered_msr_is_counted(link):
     krc.send()
     assert backend.receive(1.0) is not None
     assert backend.faults["unanswered"] == 1
+
+
+def test_a_loop_a_period_behind_answers_the_newest_msr(link):
+    """Three MSRs queued while the loop was stalled (measured on the stack: the robot stalled 27 ms,
+    then answered the four queued MSRs one after another, each after the KRC's deadline, and the KRC
+    left command mode): the stale ones are skipped and counted, the newest is the one answered. A
+    queued datagram that is not an MSR from the KRC does not make a valid MSR stale."""
+    backend, krc = link
+    krc.send()
+    assert backend.receive(1.0) is not None  # pins the KRC
+    backend.send(Command())
+    krc.recv_cmd()
+    for _ in range(3):
+        krc.send()
+    time.sleep(0.05)  # all three are in the socket before the loop looks
+    msr = backend.receive(1.0)
+    assert msr is not None and msr.send_seq == krc.seq
+    assert backend.faults["msr_skipped"] == 2 and backend.faults["unanswered"] == 0
+    backend.send(Command())
+    _, cmd = krc.recv_cmd()
+    assert cmd.refl_seq == krc.seq and backend.received == backend.answered == 2
+    krc.send()
+    krc.send(raw=b"junk")  # not an MSR: the valid one before it is answered
+    time.sleep(0.05)
+    msr = backend.receive(1.0)
+    assert msr is not None and msr.send_seq == krc.seq and backend.faults["msr_skipped"] == 2
 
 
 def test_realtime_settings_fall_back_gracefully():

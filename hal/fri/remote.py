@@ -23,7 +23,9 @@ sample period; this backend answers each one with exactly one CMD datagram:
   on them, see deploy/krl/);
 * everything abnormal is counted in :attr:`faults` and described in :attr:`events` (never raised out
   of the receive path): rejected datagrams, datagrams from a foreign address, a new KRC address,
-  sequence jumps and lost MSRs, stale/duplicated MSRs (dropped, not answered), a KRC restart, a fall
+  sequence jumps and lost MSRs, stale/duplicated MSRs (dropped, not answered), an MSR left
+  unanswered because the loop fell a period behind and a newer one was already waiting (it answers
+  the newest: ``msr_skipped``), a KRC restart, a fall
   back from command mode that nobody asked for, and disconnection (no MSR for
   ``disconnect_periods`` sample periods -> :attr:`connected` is False).
 """
@@ -38,7 +40,7 @@ import numpy as np
 
 from anycontact.common.kernels import all_finite
 from anycontact.common.rt import apply_thread_realtime, restore_thread_scheduling, save_thread_scheduling
-from anycontact.hal.fri.codec import CmdCodec, MsrCodec, next_seq, seq_diff
+from anycontact.hal.fri.codec import MSR_SIZE, CmdCodec, MsrCodec, next_seq, seq_diff
 from anycontact.hal.fri.profiles import monitor_command
 from anycontact.hal.interface import STRATEGY_FLAGS, Command, FriState, Measurement, RobotBackend, Strategy
 from anycontact.hal.krl_channel import ACT_STRATEGY, MODE_CLOSE, MODE_COMMAND, MODE_MONITOR, KrlRequester
@@ -60,6 +62,7 @@ FAULT_NAMES = (
     "seq_jump",  # MSR sequence skipped forward (some MSRs lost on the way)
     "msr_lost",  # how many MSRs those jumps skipped in total
     "msr_stale",  # duplicated or reordered old MSR (dropped, not answered)
+    "msr_skipped",  # valid MSR not answered because a newer one from the KRC was already queued
     "krc_restart",  # sequence counter restarted
     "fell_back",  # KRC left command mode without being asked
     "unanswered",  # an MSR was followed by the next one before send() answered it
@@ -191,7 +194,28 @@ class FriRemoteBackend(RobotBackend):
                 self._faults["unknown_enum"] += 1
             if not self._accept(addr, msr, now_ns):
                 continue
+            if self._newer_msr_queued(sock):
+                # this loop is a period or more behind: the answer to this MSR can only come after
+                # the KRC's deadline; answering it would make the next one late too (measured on the
+                # stack: a 27 ms stall of the robot, then four queued MSRs answered one after another,
+                # each too late: the KRC left command mode). Take the newer one instead
+                self._faults["msr_skipped"] += 1
+                self._pending = False
+                self.received -= 1  # ``received`` counts the MSRs handed to the caller
+                continue
             return msr
+
+    def _newer_msr_queued(self, sock: socket.socket) -> bool:
+        """True when a datagram of an MSR's size from the pinned KRC is already waiting (not read)."""
+        timeout = sock.gettimeout()
+        sock.settimeout(0.0)  # in timeout mode Python would first wait for a datagram (MSG_DONTWAIT or not)
+        try:
+            data, addr = sock.recvfrom(MSR_SIZE + 1, socket.MSG_PEEK)
+        except OSError:  # BlockingIOError: nothing queued
+            return False
+        finally:
+            sock.settimeout(timeout)
+        return len(data) == MSR_SIZE and addr == self.krc_address
 
     def _accept(self, addr: tuple[str, int], msr: Measurement, now_ns: int) -> bool:
         """Address and sequence bookkeeping for one decoded MSR; False = drop it."""
