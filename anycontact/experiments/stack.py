@@ -57,6 +57,16 @@ run (0-1.2 %), end-to-end p50 1.6-2.2 ms. tests/test_experiments_stack.py passed
 (the relay in this process, main's robot loop): 2 of 3 per check, failures from bursts of 10-40
 misses while other engineers' stacks ran and from the relay stalling. Under such load it still fails.
 
+Real time (``--pacing realtime``, the robot's deadline 0.55 T, ground-truth point; 3 rounds of the
+four with the KRC's late-send / stall handling and the remote's newest-MSR rule, load average 2.2-6.4,
+host one-liner 0.18-0.61 s): natural-inertia, modified-inertia, force-drift 3 of 3 (V-A 0.3 / 2.3 /
+3.4-3.5 %; V-B ω_n x 7.5-8.8 %, z 6.9-8.5 %), force-compatible 1 of 3: its soft-hand force loop
+rings for longer than FALLBACK_SETTLE_S after a burst of robot-deadline fallbacks (94 and 473 of
+3480 cycles in the failing rounds, at load 3.0 and 4.5-6.4: link 3 0.68 N 0.22-0.29 s after six
+fallbacks, link 5 0.72 N at the start of its window after eleven), and link 5 is at 0.45 N of 0.5
+in lock-step too. No KRC command-mode loss in those 12 runs; before, 1 s controlled stops in 3 of
+6 natural-inertia runs on the same day (each a re-captured x_d: 6.1-6.9 % instead of 2-3 %).
+
 With perception (``--contact-point perception``; camera + perception SCHED_FIFO 50; measured with a
 30 s warm-up, before the barrier):
 natural-inertia V-A 0.3-0.4 / 2.4-2.5 / 3.6-3.7 % (passed twice), every hold cycle with a usable
