@@ -1,8 +1,13 @@
-"""``anycontact emulator``: the LWR emulator as a KRC on the network (FRI 1.x over UDP), from the command line.
+"""``anycontact emulator``: the emulated robot controller on the network, from the command line.
 
-Builds an :class:`~anycontact.hal.sim.emulator.LwrEmulator` from ``--config`` (TOML/JSON with
-:class:`~anycontact.hal.sim.config.EmulatorConfig` fields) and the options, wraps it in a
-:class:`~anycontact.hal.sim.krc_udp.KrcUdpLink` with the fault injection of
+``--protocol fri`` (default): a KUKA KRC speaking FRI 1.x (the LWR 4); ``--protocol sunrise``: a KUKA Sunrise
+cabinet speaking Sunrise FRI (LBR iiwa / Med, :mod:`anycontact.hal.sim.sunrise_cabinet`), e.g.
+``anycontact emulator --protocol sunrise --robot iiwa7``. Builds an
+:class:`~anycontact.hal.sim.emulator.LwrEmulator` for ``--robot`` from ``--config`` (TOML/JSON with
+:class:`~anycontact.hal.sim.config.EmulatorConfig` fields; with Sunrise an optional ``[sunrise]`` table of
+:class:`~anycontact.hal.sim.sunrise_cabinet.SunriseAppConfig` fields) and the options, wraps it in a
+:class:`~anycontact.hal.sim.krc_udp.KrcUdpLink` (Sunrise: :class:`~anycontact.hal.sim.sunrise_udp.SunriseUdpLink`)
+with the fault injection of
 :mod:`anycontact.hal.sim.link_faults`, runs until SIGINT/SIGTERM, ``--duration`` or ``--cycles`` and
 writes the link's report (``--stats-out``).
 """
@@ -21,6 +26,11 @@ from anycontact.common.cli_help import HelpFormatter
 from anycontact.hal.sim.config import DEFAULT_PERIOD_S
 from anycontact.hal.sim.krc_udp import PACINGS, KrcLinkConfig, KrcUdpLink
 from anycontact.hal.sim.link_faults import LinkFaults
+
+PROTOCOLS = ("fri", "sunrise")
+#: the client's port when none is given: FRI 1.x's usual 49938, Sunrise's KUKA default 30200
+DEFAULT_REMOTE = {"fri": ("127.0.0.1", 49938), "sunrise": ("127.0.0.1", 30200)}
+DEFAULT_ROBOT = {"fri": "lwr4", "sunrise": "iiwa7"}
 
 
 def _host_port(text: str) -> tuple[str, int]:
@@ -41,9 +51,16 @@ def _window(text: str) -> tuple[float, float]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(formatter_class=HelpFormatter,
         prog="anycontact emulator",
-        description="Run the LWR 4 emulator as a KRC on the network (FRI 1.x over UDP).",
+        description="Run the robot emulator as a KUKA controller on the network (FRI 1.x or Sunrise FRI over UDP).",
     )
-    p.add_argument("--remote", type=_host_port, default=("127.0.0.1", 49938), help="remote HOST:PORT")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="fri",
+                   help="fri: a KRC with FRI 1.x (LWR 4); sunrise: a Sunrise cabinet (LBR iiwa / Med)")
+    p.add_argument("--robot", default=None,
+                   help="robot parameter file common/robots/<name>.toml (default: lwr4 with fri, iiwa7 with sunrise)")
+    p.add_argument("--command-mode", choices=("torque", "position"), default=None,
+                   help="sunrise: the emulated application's ClientCommandMode (default torque)")
+    p.add_argument("--remote", type=_host_port, default=None,
+                   help="remote HOST:PORT (default 127.0.0.1:49938 with fri, 127.0.0.1:30200 with sunrise)")
     p.add_argument("--bind", type=_host_port, default=("0.0.0.0", 0), help="local HOST:PORT (default any)")
     p.add_argument("--period", type=float, default=DEFAULT_PERIOD_S, help="FRI sample period [s] (0.001..0.1)")
     p.add_argument("--physics-dt", type=float, default=None, help="physics step [s] (default: emulator's)")
@@ -77,7 +94,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _emulator_config(args: argparse.Namespace):
+def _emulator_config(args: argparse.Namespace) -> tuple:
+    """(EmulatorConfig, the ``[sunrise]`` table or {}) from ``--config`` and the options."""
     from anycontact.hal.sim.emulator import EmulatorConfig
 
     d: dict = {}
@@ -95,7 +113,16 @@ def _emulator_config(args: argparse.Namespace):
         d["physics_dt"] = args.physics_dt
     if args.scenario is not None:
         d["scenario"] = args.scenario
-    return EmulatorConfig.from_dict(d)
+    app = dict(d.pop("sunrise", {}) or {})
+    if args.protocol != "sunrise" and app:
+        raise ValueError("a [sunrise] table needs --protocol sunrise")
+    if args.command_mode is not None:
+        app["command_mode"] = args.command_mode
+    if args.robot is not None:
+        d["robot"] = args.robot
+    else:
+        d.setdefault("robot", DEFAULT_ROBOT[args.protocol])
+    return EmulatorConfig.from_dict(d), app
 
 
 def link_config_from_args(args: argparse.Namespace) -> KrcLinkConfig:
@@ -107,7 +134,7 @@ def link_config_from_args(args: argparse.Namespace) -> KrcLinkConfig:
     )  # fmt: skip
     none = LinkFaults()
     return KrcLinkConfig(
-        remote=args.remote,
+        remote=args.remote or DEFAULT_REMOTE[args.protocol],
         bind=args.bind,
         pacing=args.pacing,
         answer_window=args.answer_window,
@@ -129,14 +156,22 @@ def main(argv: list[str] | None = None) -> int:
     try:
         link_cfg = link_config_from_args(args)
         link_cfg.validate()
-        emulator = LwrEmulator(_emulator_config(args))
-    except (ValueError, OSError) as exc:
+        emu_cfg, app_table = _emulator_config(args)
+        emulator = LwrEmulator(emu_cfg)
+        if args.protocol == "sunrise":
+            from anycontact.hal.sim.sunrise_cabinet import SunriseAppConfig, SunriseCabinet
+            from anycontact.hal.sim.sunrise_udp import SunriseUdpLink
+
+            link: KrcUdpLink = SunriseUdpLink(SunriseCabinet(emulator, SunriseAppConfig.from_dict(app_table)),
+                                              link_cfg)
+        else:
+            link = KrcUdpLink(emulator, link_cfg)
+    except (ValueError, OSError, KeyError) as exc:
         print(f"anycontact emulator: {exc}", file=sys.stderr)
         return 2
     rt = apply_thread_realtime(args.cpu, args.rt_priority)
     for err in rt["errors"]:  # type: ignore[union-attr]
         print(f"anycontact emulator: realtime settings not applied: {err}", file=sys.stderr)
-    link = KrcUdpLink(emulator, link_cfg)
 
     def _on_signal(signum: int, _frame: object) -> None:
         link.stop()
@@ -147,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
     gc.collect()
     gc.freeze()  # everything built so far is permanent: no full collection scans it mid-run
     host, port = link.local_address
-    print(f"anycontact emulator: KRC at {host}:{port} -> remote {args.remote[0]}:{args.remote[1]}, "
+    remote = link_cfg.remote
+    what = "Sunrise cabinet" if args.protocol == "sunrise" else "KRC"
+    print(f"anycontact emulator: {what} ({emu_cfg.robot}) at {host}:{port} -> remote {remote[0]}:{remote[1]}, "
           f"T = {args.period * 1e3:g} ms, {args.pacing}", flush=True)  # fmt: skip
     try:
         report = link.run(duration_s=args.duration, cycles=args.cycles)
@@ -158,8 +195,10 @@ def main(argv: list[str] | None = None) -> int:
         args.stats_out.parent.mkdir(parents=True, exist_ok=True)
         args.stats_out.write_text(text)
     c = report["counters"]
+    state = report["sunrise"]["session_state"] if "sunrise" in report else report["emulator"]["state"]
+    quality = report["sunrise"]["quality"] if "sunrise" in report else report["emulator"]["quality"]
     print(f"anycontact emulator: {report['cycles']} cycles, {c['answered']} answered, {c['missed']} missed, "
-          f"final state {report['emulator']['state']} quality {report['emulator']['quality']}", flush=True)  # fmt: skip
+          f"final state {state} quality {quality}", flush=True)  # fmt: skip
     return 0
 
 

@@ -10,7 +10,11 @@ Monitoring message -> :class:`~anycontact.hal.interface.Measurement`
     a zero FRI offset, so ``mirrored_jnt_pos`` is what Sunrise wants echoed; ``timestamp`` <- the controller's
     Unix time; ``desired_msr_sample_time`` <- ``sendPeriod``, ``desired_cmd_sample_time`` <- ``sendPeriod`` x
     ``receiveMultiplier``; ``control`` <- the application's control mode; ``power`` bit i <- drive i ACTIVE;
-    ``send_seq`` / ``refl_seq`` <- the message's counters. Sunrise sends no Jacobian, mass matrix, gravity,
+    ``send_seq`` / ``refl_seq`` <- the message's counters (their low 16 bits: the HAL's counters are FRI
+    1.x's uint16); ``krl.int`` ACT_STRATEGY / ACT_PHASE (the KRL program's status words of FRI 1.x, which
+    the stack's mode logic reads) <- the running overlay's command mode (POSITION -> 10, WRENCH -> 20,
+    TORQUE -> 30, none -> 0) and the session (COMMANDING_ACTIVE -> COMMAND, COMMANDING_WAIT -> STARTING,
+    monitoring -> MONITOR, IDLE -> IDLE). Sunrise sends no Jacobian, mass matrix, gravity,
     Cartesian pose or temperatures: those stay zero (the stack computes its own model).
 
 :class:`~anycontact.hal.interface.Command` -> command message
@@ -20,8 +24,11 @@ Monitoring message -> :class:`~anycontact.hal.interface.Measurement`
     (:class:`~anycontact.hal.sunrise.client.SunriseSession`): nothing in IDLE, the header while monitoring,
     the interpolator's position in COMMANDING_WAIT.
     Stiffness and damping are not per-cycle values in Sunrise (the robot application's control mode
-    sets them): ignored. A Cartesian pose command (``CARTPOS``) cannot be expressed: counted in
-    ``faults["unsupported_command"]`` and not sent.
+    sets them). In TORQUE mode a commanded joint stiffness K (the robot service's fallback hold, JNTSTIFF)
+    is rendered as a superposed spring torque K (q_cmd - q_msr) on the last measured position, on top of
+    the application's impedance; the normalised damping cannot be rendered without the mass matrix and is
+    ignored (the fallback's damping is a torque already). A Cartesian pose command (``CARTPOS``) cannot
+    be expressed: counted in ``faults["unsupported_command"]`` and not sent.
 
 Mode requests
     In Sunrise the robot application on the cabinet starts and ends commanding (an overlay motion with
@@ -37,6 +44,8 @@ from __future__ import annotations
 import socket
 import time
 
+import numpy as np
+
 from anycontact.hal.interface import (
     CmdFlags,
     Command,
@@ -47,6 +56,7 @@ from anycontact.hal.interface import (
     RobotControl,
     Strategy,
 )
+from anycontact.hal.krl_channel import ACT_PHASE, ACT_STRATEGY, KrlPhase
 from anycontact.hal.sunrise import messages as mm
 from anycontact.hal.sunrise.client import SunriseSession
 from anycontact.hal.sunrise.messages import MonitoringMessage
@@ -71,11 +81,16 @@ _CONTROL = {ControlMode.POSITION_CONTROLMODE: RobotControl.POSITION,
 STRATEGY_COMMAND_MODE = {Strategy.JOINT_POSITION: ClientCommandMode.POSITION,
                          Strategy.CARTESIAN_IMPEDANCE: ClientCommandMode.WRENCH,
                          Strategy.JOINT_IMPEDANCE: ClientCommandMode.TORQUE}
+#: the FRI 1.x strategy a running overlay's command mode corresponds to (0: none)
+COMMAND_MODE_STRATEGY = {int(v): int(k) for k, v in STRATEGY_COMMAND_MODE.items()}
+_PHASE = {SessionState.IDLE: KrlPhase.IDLE, SessionState.MONITORING_WAIT: KrlPhase.MONITOR,
+          SessionState.MONITORING_READY: KrlPhase.MONITOR, SessionState.COMMANDING_WAIT: KrlPhase.STARTING,
+          SessionState.COMMANDING_ACTIVE: KrlPhase.COMMAND}
 
 
 def fill_measurement(m: MonitoringMessage, state: SessionState, out: Measurement) -> None:
     """Write a monitoring message into the HAL's measurement (see the module docstring for the mapping)."""
-    out.send_seq, out.refl_seq = m.sequence_counter, m.reflected_sequence_counter
+    out.send_seq, out.refl_seq = m.sequence_counter & 0xFFFF, m.reflected_sequence_counter & 0xFFFF  # HAL: uint16
     p = m.present
     out.state = _STATE[state]
     out.quality = _QUALITY[m.quality] if p & mm.M_CONNECTION_INFO else FriQuality.UNACCEPTABLE
@@ -102,6 +117,10 @@ def fill_measurement(m: MonitoringMessage, state: SessionState, out: Measurement
     else:
         out.cmd_jnt_pos[:] = out.msr_jnt_pos
     out.cmd_jnt_pos_fri_offset[:] = 0.0
+    ki = out.krl.int
+    commanding = state >= SessionState.COMMANDING_WAIT and p & mm.M_CLIENT_COMMAND_MODE
+    ki[ACT_STRATEGY] = COMMAND_MODE_STRATEGY.get(m.client_command_mode, 0) if commanding else 0
+    ki[ACT_PHASE] = int(_PHASE[state])
 
 
 class SunriseBackend(RobotBackend):
@@ -121,6 +140,7 @@ class SunriseBackend(RobotBackend):
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] | None = None
         self._last_rx = 0.0
+        self._spring = np.zeros(7)  # [Nm] a commanded stiffness rendered as torque (TORQUE mode)
         self._faults = {"timeouts": 0, "foreign_sender": 0, "unsupported_command": 0, "command_mode_mismatch": 0}
 
     def open(self) -> None:
@@ -175,7 +195,14 @@ class SunriseBackend(RobotBackend):
         if flags & CmdFlags.JNTPOS:
             self.session.set_joint_position(command.jnt_pos)
         if flags & CmdFlags.JNTTRQ:
-            self.session.set_torque(command.add_jnt_trq)
+            tau = command.add_jnt_trq
+            if flags & CmdFlags.JNTSTIFF and command.jnt_stiffness.any():
+                spring = self._spring
+                np.subtract(command.jnt_pos, self.measurement.msr_jnt_pos, out=spring)
+                np.multiply(spring, command.jnt_stiffness, out=spring)
+                np.add(spring, tau, out=spring)
+                tau = spring
+            self.session.set_torque(tau)
         if flags & CmdFlags.TCPFT:
             self.session.set_wrench(command.add_tcp_ft)
         reply = self.session.answer()

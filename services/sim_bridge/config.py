@@ -10,6 +10,9 @@ from anycontact.common.config import ConfigStruct
 
 
 class SimBridgeConfig(ConfigStruct):
+    #: "fri": a KRC with FRI 1.x (LWR 4); "sunrise": a Sunrise cabinet with Sunrise FRI (LBR iiwa / Med);
+    #: the arm is always the profile's ``robot_params`` (one source of truth)
+    protocol: Literal["fri", "sunrise"] = "fri"
     fri_port: Annotated[int, msgspec.Meta(ge=1, le=65535)] = 49938  # the robot backend's UDP port
     fri_host: str = "127.0.0.1"  # where the robot service's FRI backend listens
     #: the emulated KRC's own UDP port (0 = any free one); the sim profile gives the robot's backend
@@ -24,9 +27,18 @@ class SimBridgeConfig(ConfigStruct):
     #: (the launcher's readiness barrier does), its times then count from that moment's KRC time
     scenario_start: Literal["immediate", "on_request"] = "immediate"
     emulator: dict[str, Any] = msgspec.field(default_factory=dict)  # EmulatorConfig fields
+    #: protocol "sunrise": the emulated robot application (SunriseAppConfig fields: command_mode,
+    #: joint_stiffness, joint_damping, start_hold_s, ...)
+    sunrise: dict[str, Any] = msgspec.field(default_factory=dict)
 
-    def emulator_table(self, period_s: float) -> dict[str, Any]:
+    def emulator_table(self, period_s: float, robot_params: str | None = None) -> dict[str, Any]:
+        """The EmulatorConfig table: the profile's period and robot, this table's emulator keys."""
         emu = {"period_s": period_s, **self.emulator}
+        if robot_params is not None:
+            if emu.get("robot", robot_params) != robot_params:
+                raise ValueError(f"emulator.robot {emu['robot']!r} differs from the profile's robot_params "
+                                 f"{robot_params!r} (give the robot once, in [profile])")
+            emu["robot"] = robot_params
         if self.scenario is not None:
             emu.setdefault("scenario", self.scenario)
         return emu
@@ -36,6 +48,15 @@ class SimBridgeConfig(ConfigStruct):
         from anycontact.hal.sim.emulator import EmulatorConfig
 
         try:
-            EmulatorConfig.from_dict(self.emulator_table(period_s))
+            EmulatorConfig.from_dict(self.emulator_table(period_s, getattr(params, "name", None)))
         except (TypeError, ValueError) as exc:
             raise ConfigError(f"{where}: emulator: {exc}") from None
+        if self.protocol == "sunrise":
+            from anycontact.hal.sim.sunrise_cabinet import SunriseAppConfig
+
+            try:
+                SunriseAppConfig.from_dict(self.sunrise)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{where}: sunrise: {exc}") from None
+        elif self.sunrise:
+            raise ConfigError(f"{where}: a [sunrise] table needs protocol = \"sunrise\"")

@@ -1,7 +1,9 @@
-"""The emulator process of the ``sim`` profile: a KRC on UDP (FRI 1.x) and the ground truth.
+"""The emulator process of the ``sim`` profiles: a KRC on UDP (FRI 1.x) or a Sunrise cabinet, and the ground truth.
 
-It runs :class:`anycontact.hal.sim.krc_udp.KrcUdpLink` around :class:`anycontact.hal.sim.emulator.LwrEmulator`, sending
-measurements to the robot service's FRI backend (``fri_port`` on loopback) exactly as a KRC would,
+It runs :class:`anycontact.hal.sim.krc_udp.KrcUdpLink` around :class:`anycontact.hal.sim.emulator.LwrEmulator`
+(``protocol = "sunrise"``: :class:`anycontact.hal.sim.sunrise_udp.SunriseUdpLink` around a
+:class:`anycontact.hal.sim.sunrise_cabinet.SunriseCabinet`), for the profile's ``robot_params``, sending
+measurements to the robot service's backend (``fri_port`` on loopback) exactly as the controller would,
 so the deployed UDP path is the one exercised. hal/ knows nothing of Zenoh: after every period's
 physics step (``on_period``, outside the part that must meet the send deadline) this service
 converts the emulator's ground truth to a :class:`GroundTruth` message and hands it to a publisher
@@ -39,16 +41,25 @@ class SimBridgeService(Service):
         from anycontact.hal.sim.scenario_clock import ScenarioClock
 
         c = ctx.typed_config()
-        table = c.emulator_table(ctx.period_s)
+        table = c.emulator_table(ctx.period_s, ctx.profile.robot_params)
         held_name = table.pop("scenario", None) if c.scenario_start == "on_request" else None
         self.emulator = LwrEmulator(EmulatorConfig.from_dict(table))
+        self.cabinet = None
         self.scenario_clock = ScenarioClock.for_emulator(self.emulator, held_name)
         self._queryable: Any = None
         link_cfg = KrcLinkConfig(remote=(c.fri_host, c.fri_port), bind=("127.0.0.1", c.krc_port), pacing=c.pacing,
                                  answer_window=c.answer_window)
         link_cfg.validate()
         self.gt_every = c.ground_truth_every
-        self.link = KrcUdpLink(self.emulator, link_cfg, on_period=self._on_period)
+        if c.protocol == "sunrise":
+            from anycontact.hal.sim.sunrise_cabinet import SunriseAppConfig, SunriseCabinet
+            from anycontact.hal.sim.sunrise_udp import SunriseUdpLink
+
+            self.cabinet = SunriseCabinet(self.emulator, SunriseAppConfig.from_dict(c.sunrise))
+            emu = self.emulator
+            self.link = SunriseUdpLink(self.cabinet, link_cfg, on_period=lambda _cab: self._on_period(emu))
+        else:
+            self.link = KrcUdpLink(self.emulator, link_cfg, on_period=self._on_period)
         self._queue: collections.deque[m.GroundTruth] = collections.deque()
         self._queue_max = 2000
         self._wake = threading.Event()
@@ -95,6 +106,9 @@ class SimBridgeService(Service):
     def extra_counters(self) -> dict[str, int]:
         out = {f"link_{k}": int(v) for k, v in self.link.counters.items()}
         out.update({f"emu_{k}": int(v) for k, v in getattr(self.emulator, "counters", {}).items()})
+        if self.cabinet is not None:
+            out.update({f"sunrise_{k}": int(v) for k, v in self.cabinet.counters.items()})
+            out["sunrise_session_state"] = int(self.cabinet.state)
         out["scenario_running"] = int(self.scenario_clock.running is not None)
         return out
 
