@@ -5,6 +5,7 @@
     anycontact experiment force-drift            # V-C, Fig. 8
     anycontact experiment force-compatible       # V-D, Fig. 9
     anycontact experiment all --backend rigid --out .run/experiments
+    anycontact experiment all --robot iiwa7       # LBR iiwa 7 (stack: the sim-iiwa profile, Sunrise FRI)
     anycontact experiment natural-inertia --contact-point perception   # Kinect + perception in the loop
 
 Exit code 0 when every check of every experiment run passed, 1 otherwise.
@@ -35,6 +36,9 @@ def main(argv: list[str]) -> int:
                     help="stack backend: the emulated KRC's pacing over UDP (lockstep: reproducible under load)")
     ap.add_argument("--contact-point", choices=("perception", "ground-truth"), default="ground-truth",
                     help="stack backend: contact point from camera + perception, or the emulator's ground truth")
+    ap.add_argument("--robot", default="lwr4",
+                    help="robot parameter file common/robots/<name>.toml; the stack backend runs that robot's "
+                         "simulated profile (lwr4: sim, FRI 1.x; iiwa7: sim-iiwa, Sunrise FRI)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
     if a.name == "list":
@@ -48,9 +52,9 @@ def main(argv: list[str]) -> int:
         if a.out:
             out = Path(a.out) / f"{n}-{a.backend}" if a.name == "all" else Path(a.out)
         s = run_experiment(EXPERIMENTS[n], a.backend, out, progress=not a.quiet, plot=not a.no_plot,
-                           perception=a.contact_point == "perception", pacing=a.pacing)
+                           perception=a.contact_point == "perception", pacing=a.pacing, robot=a.robot)
         ok = ok and s["passed"]
-        how = a.backend + (f", {a.pacing} pacing" if a.backend == "stack" else "")
+        how = a.backend + (f", {a.pacing} pacing" if a.backend == "stack" else "") + f", {a.robot}"
         print(f"{n}: {'PASSED' if s['passed'] else 'FAILED'} ({how})  -> {s['out_dir']}")
         print(json.dumps(s["checks"], indent=1))
     return 0 if ok else 1

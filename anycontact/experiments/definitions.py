@@ -4,8 +4,11 @@ One :class:`Experiment` runs unchanged on every backend (rigid reference plant, 
 emulator, full stack): the human is a list of contacts in the emulator's scenario schema
 (``hal/sim/human.py``), the controller a validated change request (``anycontact.common.control.gains``).
 
-Start pose q0 = (0, 30, 0, −60, 0, 60, 0) deg (the emulator's default): the arm leans towards −X,
-the wrist (link 6) at about (−0.59, 0, 0.66) m. World frame = robot base, z up.
+Start pose: the robot's home pose (``[poses] home_deg`` of its parameter file), on the LWR 4
+q0 = (0, 30, 0, −60, 0, 60, 0) deg (the emulator's default): the arm leans towards −X, the wrist
+(link 6) at about (−0.59, 0, 0.66) m. World frame = robot base, z up. The robot is a run's choice
+(``anycontact experiment --robot``, default lwr4); the LBR iiwa 7's home pose is the same arm shape
+(its A2, A4, A6 turn the other way), so the pushes' world directions stay valid.
 
 Paper vs. here
 --------------
@@ -19,6 +22,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from anycontact.common.control.safety import SafetyConfig
 
@@ -40,7 +45,13 @@ class Experiment:
     third_panel: str  # "error" (position error) | "velocity" (contact velocity)
     force_panel: str  # "components" | "modulus"
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    q0_deg: tuple[float, ...] = Q0_DEG
+    q0_deg: tuple[float, ...] | None = None  # None: the robot's home pose
+
+    def start_deg(self, params: Any) -> tuple[float, ...]:
+        """The start pose [deg] on the robot of ``params`` (a RobotParams)."""
+        if self.q0_deg is not None:
+            return tuple(self.q0_deg)
+        return tuple(float(x) for x in np.degrees(params.home_q))
 
     def scenario_dict(self) -> dict[str, Any]:
         """The human as an emulator scenario document (``anycontact.hal.sim.human.Scenario.from_dict``)."""

@@ -47,7 +47,8 @@ def run_emulated(
     scen = exp.scenario_dict()
     for c in scen["contact"]:
         c["t_start"] = float(c["t_start"]) + WARMUP_S
-    ecfg = EmulatorConfig.from_dict({"period_s": period_s, "q0": list(np.radians(exp.q0_deg)),
+    ecfg = EmulatorConfig.from_dict({"period_s": period_s, "q0": list(np.radians(exp.start_deg(params))),
+                                     "robot": params.name,
                                      **(emulator_overrides or {})})
     emu = LwrEmulator(ecfg, params)
     emu.set_scenario(Scenario.from_dict(scen))

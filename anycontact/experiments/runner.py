@@ -73,11 +73,13 @@ def controller_config(exp: Experiment) -> ControllerConfig:
 
 
 def run_backend(exp: Experiment, backend: str, progress: bool = True, out: Path | None = None,
-                perception: bool = False, pacing: str = "lockstep") -> Recording:
-    params = load_robot_params("lwr4")
+                perception: bool = False, pacing: str = "lockstep", robot: str = "lwr4") -> Recording:
+    """Run ``exp`` on ``backend`` with the robot of ``common/robots/<robot>.toml`` (the stack: that
+    robot's simulated profile, :func:`anycontact.experiments.stack.sim_profile_for`)."""
+    params = load_robot_params(robot)
     cfg = controller_config(exp)
     bar = ProgressBar(f"{exp.name} ({backend})", exp.duration_s) if progress else None
-    q0 = np.radians(exp.q0_deg)
+    q0 = np.radians(exp.start_deg(params))
     if backend == "rigid":
         segs = [ScenarioContact(c, params) for c in exp.contacts]
         return run_rigid(params, q0, cfg, segs, exp.duration_s, safety=exp.safety, on_cycle=bar)
@@ -95,25 +97,26 @@ def run_backend(exp: Experiment, backend: str, progress: bool = True, out: Path 
 
 def run_experiment(exp: Experiment, backend: str = "rigid", out_dir: str | Path | None = None,
                    progress: bool = True, plot: bool = True, perception: bool = False,
-                   pacing: str = "lockstep") -> dict[str, Any]:
+                   pacing: str = "lockstep", robot: str = "lwr4") -> dict[str, Any]:
     """Run, check, and write data.npz / summary.json / figure.png; returns the summary."""
     out = Path(out_dir) if out_dir else Path(".run/experiments") / f"{exp.name}-{backend}"
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     load_before = os.getloadavg()[0]
-    rec = run_backend(exp, backend, progress, out, perception, pacing)
+    rec = run_backend(exp, backend, progress, out, perception, pacing, robot)
     wall = time.monotonic() - t0
     # the host's load: on a shared 2-core host the stack's deadline misses grow with it
     load = {"load_avg_1min_start": round(load_before, 2), "load_avg_1min_end": round(os.getloadavg()[0], 2),
             "cpus": os.cpu_count()}
-    params = load_robot_params("lwr4")
+    params = load_robot_params(robot)
     try:
         checks = CHECKS[exp.name](exp, rec, params)
     except (ValueError, IndexError) as exc:  # e.g. an empty window: data missing from the run
         checks = {"passed": False, "error": f"check could not be computed: {exc}"}
     np.savez_compressed(out / "data.npz", **rec.arrays())
     summary = {
-        "experiment": exp.name, "section": exp.section, "title": exp.title, "backend": backend,
+        "experiment": exp.name, "section": exp.section, "title": exp.title, "backend": backend, "robot": robot,
+        "q0_deg": list(exp.start_deg(params)),
         "estimate": {"rigid": "ideal (true contact point and force)",
                      "emulator": "estimator algorithm on measured torques; contact point = ground truth",
                      "stack": ("estimator service; contact point from camera + perception services" if perception

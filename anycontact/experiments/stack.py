@@ -83,7 +83,7 @@ from anycontact.common.control.law import ControlInput, make_law
 from anycontact.common.control.stage import ControlStage
 from anycontact.common.pipeline import input_from_estimate_message
 from anycontact.common.profile import ServiceSpec, load_profile
-from anycontact.common.robot_params import RobotParams
+from anycontact.common.robot_params import RobotParams, load_robot_params
 from anycontact.experiments.definitions import Experiment
 from anycontact.experiments.inprocess import Recording
 from anycontact.experiments.timing import timing_report
@@ -143,9 +143,21 @@ def write_scenario(exp: Experiment, path: Path, shift_s: float = 0.0) -> Path:
 RECORDED_STREAMS = ["estimate", "command", "ground_truth", "timing"]
 
 
+#: the simulated profile of each robot (its robot_params, its protocol: FRI 1.x or Sunrise FRI)
+SIM_PROFILES = ("sim", "sim-iiwa")
+
+
+def sim_profile_for(robot: str) -> str:
+    """The shipped simulated profile whose ``robot_params`` is ``robot`` (ValueError if none)."""
+    for name in SIM_PROFILES:
+        if load_profile(name).robot_params == robot:
+            return name
+    raise ValueError(f"no simulated profile for robot {robot!r} (profiles {SIM_PROFILES})")
+
+
 def _profile(exp: Experiment, out: Path, scenario: Path, controller_cfg: dict, safety: dict, perception: bool,
-             pacing: str):
-    prof = copy.deepcopy(load_profile("sim"))
+             pacing: str, params: RobotParams | None = None):
+    prof = copy.deepcopy(load_profile(sim_profile_for(params.name if params is not None else "lwr4")))
     prof.robot = f"exp-{exp.name}-{uuid.uuid4().hex[:6]}"
     prof.run_dir = (out / "run").resolve()
     off = ["monitor"] + ([] if perception else ["camera", "perception"])
@@ -166,7 +178,8 @@ def _profile(exp: Experiment, out: Path, scenario: Path, controller_cfg: dict, s
         # controller ~0.5 ms each). 0.98 T leaves the robot 0.1 ms to send a fallback; the
         # robot's next measurement waits for the answer in lock-step, so nothing overlaps
         prof.services["robot"].config["deadline_s"] = LOCKSTEP_DEADLINE_FRACTION * prof.period_s
-    sb["emulator"] = {**dict(sb.get("emulator", {})), "q0": np.radians(exp.q0_deg).tolist()}
+    q0_deg = exp.start_deg(params if params is not None else load_robot_params(prof.robot_params))
+    sb["emulator"] = {**dict(sb.get("emulator", {})), "q0": np.radians(q0_deg).tolist()}
     if perception and "camera" in prof.services:  # CPU: the 2-core host cannot render 30 Hz next to the loop
         prof.services["camera"].config["rate_hz"] = CAMERA_RATE_HZ
     if perception:
@@ -228,7 +241,7 @@ def run_stack(params: RobotParams, exp: Experiment, out: Path,
 
     out.mkdir(parents=True, exist_ok=True)
     scenario = write_scenario(exp, out / "scenario.toml")
-    prof = _profile(exp, out, scenario, dict(exp.request), to_builtins(exp.safety), perception, pacing)
+    prof = _profile(exp, out, scenario, dict(exp.request), to_builtins(exp.safety), perception, pacing, params)
     mcap = prof.run_dir / "recording.mcap"
     dec_g = m.Decoder(m.GroundTruth)
     last_time = [0.0]

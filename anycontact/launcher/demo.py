@@ -308,7 +308,7 @@ class DemoRun:
                 t_from = float(data.est_t[0]) if data.est_t.size else 0.0
             t_to = self.krc_window[1] if self.krc_window else (float(data.est_t[-1]) if data.est_t.size else t_from)
             gt_idx = data.truth_at_estimates()
-            kin = dr.model_kinematics() if K_p is not None and pushes else None
+            kin = dr.model_kinematics(la.profile.robot_params) if K_p is not None and pushes else None
             rows = [dr.push_row(data, p, gt_idx, K_p, kin, period) for p in pushes]
             timing = dr.timing_summary(data, t_from, t_to)
             if data.est_t.size:

@@ -170,12 +170,13 @@ class RunData:
 PointKinematics = Callable[[np.ndarray, int, np.ndarray], np.ndarray]
 
 
-def model_kinematics(params: Any = None) -> PointKinematics:
-    """:data:`PointKinematics` from the project's Pinocchio model (the controller's own)."""
+def model_kinematics(params: Any) -> PointKinematics:
+    """:data:`PointKinematics` from the project's Pinocchio model (the controller's own) of ``params``: a
+    RobotParams or the name of a robot parameter file (the profile's ``robot_params``)."""
     from anycontact.common.lwr_model import LwrModel
     from anycontact.common.robot_params import load_robot_params
 
-    model = LwrModel(params or load_robot_params("lwr4"))
+    model = LwrModel(load_robot_params(params) if isinstance(params, str) else params)
 
     def point(q: np.ndarray, link: int, p_link: np.ndarray) -> np.ndarray:
         H = model.link_poses(q)[int(link) - 1]

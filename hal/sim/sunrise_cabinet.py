@@ -106,8 +106,10 @@ class SunriseAppConfig:
     wait_timeout_s: float = 5.0  # COMMANDING_WAIT without that: the overlay ends with an error
     start_delay_s: float = 0.0  # MONITORING_READY this long before the application starts its overlay
     restart_overlay: bool = True  # start the overlay again after it ended with an error
-    #: [s] Unix time of the cabinet clock at emulator time 0 (monitoring timestamps); None = wall clock at start
-    epoch_s: float | None = None
+    #: [s] the cabinet clock (monitoring timestamps) at emulator time 0. A real cabinet sends Unix time; the
+    #: emulated one counts from its start by default (0), like the emulated KRC, so that the robot's
+    #: measurements and the emulator's ground truth share one time base; None = the wall clock at start
+    epoch_s: float | None = 0.0
 
     @classmethod
     def from_dict(cls, d: dict) -> SunriseAppConfig:
