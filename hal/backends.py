@@ -31,9 +31,19 @@ class BackendConfigError(ValueError):
     """The backend configuration names an unknown kind or contains unknown keys."""
 
 
-def _with_period(config: Mapping[str, object], period_s: float | None) -> dict:
-    """``config`` with the deployment's sample period filled in where the backend needs it."""
+def _with_period(config: Mapping[str, object], period_s: float | None, robot: str | None = None) -> dict:
+    """``config`` with the deployment's sample period (and, for the in-process emulator, the deployment's
+    robot parameter file ``robot``) filled in where the backend needs it."""
     d = dict(config)
+    if robot is not None and d.get("kind") == "sim":
+        emu = d.get("emulator")
+        table = dict(emu) if isinstance(emu, Mapping) else d
+        if table.get("robot", robot) != robot:
+            raise BackendConfigError(f"backend 'sim': robot {table['robot']!r} differs from the deployment's "
+                                     f"robot_params {robot!r} (give the robot once, in [profile])")
+        table["robot"] = robot
+        if isinstance(emu, Mapping):
+            d["emulator"] = table
     if period_s is None:
         return d
     if d.get("kind") == "sim":
@@ -47,10 +57,11 @@ def _with_period(config: Mapping[str, object], period_s: float | None) -> dict:
     return d
 
 
-def check_backend_config(config: Mapping[str, object], period_s: float | None = None) -> None:
+def check_backend_config(config: Mapping[str, object], period_s: float | None = None,
+                         robot: str | None = None) -> None:
     """Validate a backend table without building anything (no socket, no MuJoCo model):
     raises :class:`BackendConfigError` naming the bad key."""
-    d = _with_period(config, period_s)
+    d = _with_period(config, period_s, robot)
     kind = d.pop("kind", None)
     if kind == "sim":
         from anycontact.hal.sim.emulator import EmulatorConfig
@@ -83,10 +94,11 @@ def check_backend_config(config: Mapping[str, object], period_s: float | None = 
         raise BackendConfigError(f"unknown backend kind {kind!r}; expected one of {list(KINDS)}")
 
 
-def make_backend(config: Mapping[str, object], period_s: float | None = None) -> RobotBackend:
+def make_backend(config: Mapping[str, object], period_s: float | None = None, robot: str | None = None) -> RobotBackend:
     """Build (not open) the backend described by ``config``; ``period_s`` is the deployment's
-    sample period (filled in where the table does not give one)."""
-    d = _with_period(config, period_s)
+    sample period (filled in where the table does not give one), ``robot`` its robot parameter file
+    (the in-process emulator's arm; a different ``robot`` in the table is an error)."""
+    d = _with_period(config, period_s, robot)
     kind = d.pop("kind", None)
     if kind == "sim":
         from anycontact.hal.sim.backend import SimBackend

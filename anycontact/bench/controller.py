@@ -110,6 +110,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--repeats", type=int, default=2, help="passes over the run per mode (default 2)")
     ap.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority as the service (0: unchanged)")
     ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
+    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
     a = ap.parse_args(argv)
     from anycontact.bench._host import describe, line
     from anycontact.common import rt
@@ -119,7 +120,7 @@ def main(argv: list[str]) -> int:
     print(line(host))
     sched = rt.set_fifo(a.rt_priority) if a.rt_priority else "scheduler: unchanged"
     print(sched)
-    params = load_robot_params("lwr4")
+    params = load_robot_params(a.robot)
     warm_up(params, a.period)
     push = ((0.0, 0.0), (0.3, 0.02), (1e3, 0.02))
     hand = SpringHand(0.5, a.seconds - 0.5, 6, (0.0, -0.08, 0.0), (0.0, 1.0, 0.0), push)
@@ -141,7 +142,7 @@ def main(argv: list[str]) -> int:
     services = [r for k, r in results.items() if k.startswith("service")]
     met = all(r["p50_us"] <= 50.0 and r["p99_us"] <= 100.0 for r in services)
     print(f"every service path vs target p50 <= 50 / p99 <= 100 us: {'met' if met else 'NOT met'}")
-    doc = {"benchmark": "controller", "unit": "microseconds per robot cycle", "period_s": a.period,
+    doc = {"benchmark": "controller", "robot": a.robot, "unit": "microseconds per robot cycle", "period_s": a.period,
            "scheduler": sched, "host": host, "modes": results,
            "target": {"target_p50_us": 50.0, "target_p99_us": 100.0, "met": met}}
     out = write_report(a.out, doc)

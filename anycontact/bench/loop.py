@@ -152,7 +152,7 @@ def run_monolithic(profile_name: str, period_s: float, seconds: float, light: bo
     est.pub = _DirectPub(to_controller)
     ctrl.pub = _DirectPub(to_robot)
     robot.producer_alive = True
-    robot.backend = make_backend(robot.cfg.backend, period_s)
+    robot.backend = make_backend(robot.cfg.backend, period_s, prof.robot_params)
     robot.backend.open()
     spec = prof.services["robot"]
     for line in (rt.set_fifo(spec.rt_priority), rt.request_cpu_latency(spec.cpu_latency_request_us), rt.quiet_gc()):

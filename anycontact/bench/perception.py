@@ -245,9 +245,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--scenarios", default="all", help="comma-separated names, 'all' (every shipped one) or ''")
     ap.add_argument("--scenario-frame-period", type=float, default=0.1, help="[s] between rendered frames")
     ap.add_argument("--scenarios-only", action="store_true", help="only the per-scenario accuracy table")
+    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
     args = ap.parse_args(argv)
-    params = load_robot_params("lwr4")
-    result: dict = {"benchmark": "perception", "cpu_count": os.cpu_count()}
+    params = load_robot_params(args.robot)
+    result: dict = {"benchmark": "perception", "robot": args.robot, "cpu_count": os.cpu_count()}
     if not args.scenarios_only:
         result["render"] = bench_render(params, args.render_frames)
         result["agreement"] = bench_agreement(params)

@@ -28,8 +28,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--out", default=str(BENCH_DIR / "perception_force.json"), help="where the JSON report goes")
     ap.add_argument("--max-pushes", type=int, default=0, help="0 = every selected push")
     ap.add_argument("--seed", type=int, default=5, help="kinect-sim noise seed")
+    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
     args = ap.parse_args(argv)
-    params = load_robot_params("lwr4")
+    params = load_robot_params(args.robot)
     with KinectSim(KinectSimConfig(seed=args.seed), params) as sim:
         cands = fc.select_pushes(params, sim)
         pushes = fc.pushes_of(cands, args.max_pushes or None)
@@ -39,7 +40,7 @@ def main(argv: list[str]) -> int:
         if not c.kept:
             print(f"rejected link {c.link} {fc.format_direction(c.direction)}: {c.reason}")
     print(fc.format_table(table))
-    result = {"benchmark": "perception_force", **table.to_json()}
+    result = {"benchmark": "perception_force", "robot": args.robot, **table.to_json()}
     sm = result["summary"]
     print(f"{sm['pushes']} pushes: max |F̂-F| with the true point {sm['truth_force_error_max_n']:.3f} N, "
           f"with perception's point {sm['perception_force_error_max_n']:.3f} N "

@@ -35,8 +35,9 @@ Session state machine (``connectionInfo.sessionState``)
 The application (``app``: :class:`SunriseAppConfig`)
     Like KUKA's FRI samples: open the session, wait for MONITORING_READY, then start the overlay (a
     ``positionHold`` with the configured control mode and ``addMotionOverlay``). With ``restart_overlay``
-    (default) it catches the overlay's error and starts it again once the session is READY and the drives
-    are on, as a robust application does; a brake stop needs :meth:`acknowledge_errors` (the operator).
+    (default) it catches the overlay's error and starts it again once the session has been READY for
+    ``restart_delay_s`` with the drives on, as a robust application does; a brake stop needs
+    :meth:`acknowledge_errors` (the operator).
 
 Mapping of a command onto the core's FRI 1.x command (one preallocated :class:`~anycontact.hal.interface.Command`):
 TORQUE -> strategy 30 (joint impedance) with ``jnt_pos`` = ``jointPosition``, ``add_jnt_trq`` = ``jointTorque``,
@@ -106,6 +107,7 @@ class SunriseAppConfig:
     wait_timeout_s: float = 5.0  # COMMANDING_WAIT without that: the overlay ends with an error
     start_delay_s: float = 0.0  # MONITORING_READY this long before the application starts its overlay
     restart_overlay: bool = True  # start the overlay again after it ended with an error
+    restart_delay_s: float = 0.5  # ... once the session has been MONITORING_READY this long again
     #: [s] the cabinet clock (monitoring timestamps) at emulator time 0. A real cabinet sends Unix time; the
     #: emulated one counts from its start by default (0), like the emulated KRC, so that the robot's
     #: measurements and the emulator's ground truth share one time base; None = the wall clock at start
@@ -136,7 +138,7 @@ class SunriseAppConfig:
                 raise ValueError(f"{k} needs {N_JOINTS} finite values >= 0")
         if np.any(np.asarray(self.joint_damping) > 1.0):
             raise ValueError("joint_damping is a damping ratio within 0..1")
-        for k in ("start_hold_s", "wait_timeout_s", "start_delay_s"):
+        for k in ("start_hold_s", "wait_timeout_s", "start_delay_s", "restart_delay_s"):
             if not getattr(self, k) >= 0.0:
                 raise ValueError(f"{k} must be >= 0")
 
@@ -144,6 +146,7 @@ class SunriseAppConfig:
 @dataclass
 class _AppState:
     armed: bool = True  # the application will start (again) an overlay once READY
+    delay_s: float = 0.0  # [s] READY this long before it does
     ready_time: float = 0.0  # [s] spent READY while armed
     wait_time: float = 0.0  # [s] in COMMANDING_WAIT
     good_time: float = 0.0  # [s] of valid answers at quality >= GOOD in COMMANDING_WAIT
@@ -183,7 +186,7 @@ class SunriseCabinet:
         self.state = SessionState.IDLE
         self.reflected = 0  # the last in-time command's sequenceCounter
         self._answer_ok = False  # the last in-time answer carried the mode's fields
-        self._app = _AppState()
+        self._app = _AppState(delay_s=self.app.start_delay_s)
         self.counters = {"overlays_started": 0, "overlays_active": 0, "overlay_errors": 0, "missing_mode_fields": 0,
                          "session_transitions": 0}
         self.open_session()
@@ -339,6 +342,7 @@ class SunriseCabinet:
         del errors[:-20]
         self.emulator.fri_stop()
         self._app.armed = self.app.restart_overlay
+        self._app.delay_s = self.app.restart_delay_s
         self._app.ready_time = 0.0
         self._set_state(self._monitoring_state())
 
@@ -373,7 +377,7 @@ class SunriseCabinet:
         self._set_state(self._monitoring_state())
         if self.state == SessionState.MONITORING_READY and st.armed and emu.power != 0:
             st.ready_time += T
-            if st.ready_time >= app.start_delay_s - 1e-9:  # the application starts its overlay motion
+            if st.ready_time >= st.delay_s - 1e-9:  # the application starts its overlay motion
                 st.armed = False
                 st.wait_time = st.good_time = 0.0
                 self._answer_ok = False

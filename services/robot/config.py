@@ -60,6 +60,6 @@ class RobotConfig(ConfigStruct):
         from anycontact.hal.backends import BackendConfigError, check_backend_config
 
         try:
-            check_backend_config(self.backend)
+            check_backend_config(self.backend, robot=getattr(params, "name", None))
         except BackendConfigError as exc:
             raise ConfigError(f"{where[:-1]}.backend]: {exc}" if where.endswith("]") else f"{where}: {exc}") from None

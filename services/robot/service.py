@@ -109,7 +109,7 @@ class RobotService(Service):
         self.subscribe(t.command(self.producer), m.TorqueCommand, self.slot.offer)
         self._live_sub = self.zs.liveliness_subscriber(t.alive(self.producer), self._on_liveliness, history=True)
         if self.backend is None:
-            self.backend = make_backend(self.cfg.backend, self.period_s)
+            self.backend = make_backend(self.cfg.backend, self.period_s, self.ctx.profile.robot_params)
         self.backend.open()
         # the in-process emulator's held scenario: started by the launcher's barrier like the sim bridge's
         clock = getattr(self.backend, "scenario_clock", None)
