@@ -1,0 +1,61 @@
+"""The sim-iiwa stack (deploy/profiles/sim-iiwa.toml) through the launcher: real processes, real Zenoh, real UDP.
+
+The emulated Sunrise cabinet (sim_bridge, protocol "sunrise", LBR iiwa 7), the robot service's Sunrise backend
+and a controller (the test's light chain: the joint damping law on the robot state, to keep CI's time down;
+the demo runs the full chain): the emulated application starts its torque overlay by itself, the session must
+reach COMMANDING_ACTIVE, the robot service must be in torque command mode (the controller's commands obeyed)
+and the arm must stay where it started (no human in this run).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from stack import Collector, Stack
+
+from anycontact.common import messages as m
+from anycontact.common.profile import load_profile
+from anycontact.common.robot_params import load_robot_params
+from anycontact.hal.sunrise.schema import SessionState
+from anycontact.security.lab import processes_of
+
+SERVICES = ["sim_bridge", "robot", "controller"]
+
+
+def test_sim_iiwa_reaches_commanding_active_and_holds_the_arm(tmp_path: Path) -> None:
+    assert load_profile("sim-iiwa").robot_params == "iiwa7"
+    s = Stack(tmp_path, profile="sim-iiwa", only=",".join(SERVICES), light=True)  # light: no scenario either
+    states = Collector(m.RobotState)
+    try:
+        zs = s.connect()
+        zs.subscriber(s.topics.state, states)
+        s.wait_alive(SERVICES, timeout_s=120)
+        s.wait_commanding(timeout_s=60)
+        states.clear()
+        s.timing.clear()
+        time.sleep(2.0)
+        items = s.timing.snapshot()
+        seen = states.snapshot()
+        # 2 s at 5 ms: 400 cycles; a loaded host delivers fewer, a stalled loop none
+        assert len(items) >= 150 and len(seen) >= 150, (len(items), len(seen))
+        commanding = [t for t in items if t.commanding]
+        assert len(commanding) >= 0.9 * len(items)
+        served = [t for t in commanding if t.deadline_met]
+        assert len(served) >= 0.5 * len(commanding), (len(served), len(commanding))
+        home = np.asarray(load_robot_params("iiwa7").home_q)
+        q = np.array([x.q for x in seen])
+        assert np.max(np.abs(q - home)) < np.radians(1.0), np.degrees(np.max(np.abs(q - home), axis=0))
+        deadline = time.monotonic() + 5.0
+        while "sunrise_session_state" not in s.status.get("sim_bridge", m.ServiceStatus()).counters:
+            assert time.monotonic() < deadline, "no sim_bridge status with the Sunrise counters"
+            time.sleep(0.2)
+        bridge = s.status["sim_bridge"].counters
+        assert bridge["sunrise_session_state"] == SessionState.COMMANDING_ACTIVE
+        assert bridge["sunrise_overlays_active"] >= 1
+        robot = s.status["robot"].counters
+        assert robot.get("send_errors", 0) == 0
+    finally:
+        s.close()
+        assert processes_of(str(s.run_dir)) == []
