@@ -94,6 +94,10 @@ class RobotParams:
     fri_cart_damping_max: float = 1.0
     cart_velocity_max: tuple[float, float] = (2.0, 4.0)  # [m/s, rad/s] largest Cartesian command step / period
     tcp_wrench_max: tuple[float, float] = (150.0, 30.0)  # [N, Nm] largest addTcpFT force / torque
+    #: ``[experiments] contact_s``: where the section V experiments put a hand on a link of this robot
+    #: ((link, s) pairs, s along its capsule as in hal/sim/human.py), overriding the experiments' own
+    #: values; () = the experiments' values (chosen on the LWR 4)
+    experiment_contact_s: tuple[tuple[int, float], ...] = ()
 
     @property
     def n(self) -> int:
@@ -173,6 +177,7 @@ def parse_robot_params(raw: dict) -> RobotParams:
         fri_cart_damping_max=float(lim["fri_cart_damping_max"]),
         cart_velocity_max=tuple(float(x) for x in _arr(lim["cart_velocity_max"], (2,))),
         tcp_wrench_max=tuple(float(x) for x in _arr(lim["tcp_wrench_max"], (2,))),
+        experiment_contact_s=_contact_s(raw.get("experiments", {}).get("contact_s", {}), n),
     )
     # Spring damping needs the link inertia seen by each joint: computed with the rigid model.
     from anycontact.common.lwr_model import LwrModel  # local import: the model is built from these params
@@ -180,6 +185,17 @@ def parse_robot_params(raw: dict) -> RobotParams:
     m_diag = np.diag(LwrModel(params).mass_matrix(params.home_q))
     d = _spring_damping(m_diag, params.rotor_inertia, params.joint_stiffness, params.damping_ratio)
     return replace(params, joint_damping=_ro(d))
+
+
+def _contact_s(table: dict, n: int) -> tuple[tuple[int, float], ...]:
+    """``[experiments] contact_s = {"6" = 0.8, ...}`` as sorted (link, s) pairs, checked."""
+    out = []
+    for link, s in table.items():
+        k, v = int(link), float(s)
+        if not 1 <= k <= n or not 0.0 <= v <= 1.0:
+            raise ValueError(f"[experiments] contact_s: link 1..{n} and s 0..1, got {link} = {s}")
+        out.append((k, v))
+    return tuple(sorted(out))
 
 
 def load_robot_params_file(path: str | Path) -> RobotParams:

@@ -20,7 +20,7 @@ Paper vs. here
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -57,6 +57,13 @@ class Experiment:
         """The human as an emulator scenario document (``anycontact.hal.sim.human.Scenario.from_dict``)."""
         contacts = [dict(c) for c in self.contacts]
         return {"name": f"experiment_{self.name}", "description": self.title, "contact": contacts}
+
+    def for_robot(self, params: Any) -> Experiment:
+        """This experiment on the robot of ``params``: its start pose fixed (:meth:`start_deg`) and each
+        contact placed where the robot's parameter file says (``[experiments] contact_s``)."""
+        where = dict(params.experiment_contact_s)
+        contacts = tuple({**c, "s": where[c["link"]]} if c["link"] in where else dict(c) for c in self.contacts)
+        return replace(self, contacts=contacts, q0_deg=self.start_deg(params))
 
 
 def _push(link: int, t: float, d, force: float, hold: float = 2.5, ramp: float = 0.4, release: float = 0.4, **kw):

@@ -101,6 +101,7 @@ def run_experiment(exp: Experiment, backend: str = "rigid", out_dir: str | Path 
     """Run, check, and write data.npz / summary.json / figure.png; returns the summary."""
     out = Path(out_dir) if out_dir else Path(".run/experiments") / f"{exp.name}-{backend}"
     out.mkdir(parents=True, exist_ok=True)
+    exp = exp.for_robot(load_robot_params(robot))  # the robot's start pose and contact placement
     t0 = time.monotonic()
     load_before = os.getloadavg()[0]
     rec = run_backend(exp, backend, progress, out, perception, pacing, robot)
