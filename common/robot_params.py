@@ -98,6 +98,12 @@ class RobotParams:
     #: ((link, s) pairs, s along its capsule as in hal/sim/human.py), overriding the experiments' own
     #: values; () = the experiments' values (chosen on the LWR 4)
     experiment_contact_s: tuple[tuple[int, float], ...] = ()
+    #: ``[experiments.<mode>]`` (mode "impedance" or "force"): gains of the section V experiments that differ on
+    #: this robot from the paper's (LWR 4) values, as (mode, gain, value) triples; () = the paper's
+    experiment_gains: tuple[tuple[str, str, float], ...] = ()
+    #: [Hz] ``[torque_loop] friction_observer_hz``: bandwidth of the emulated torque loop's friction observer
+    #: (hal/sim/torque_loop.py; 0 = none), 10 when the file gives none
+    friction_observer_hz: float = 10.0
 
     @property
     def n(self) -> int:
@@ -167,6 +173,7 @@ def parse_robot_params(raw: dict) -> RobotParams:
         inertia_shaping=float(loop["inertia_shaping"]),
         torque_derivative_gain=float(loop["torque_derivative_gain"]),
         torque_loop_rate_hz=float(loop["rate_hz"]),
+        friction_observer_hz=float(loop.get("friction_observer_hz", 10.0)),
         encoder_resolution=float(sens["encoder_resolution"]),
         encoder_noise_std=float(sens["encoder_noise_std"]),
         torque_noise_std=float(sens["torque_noise_std"]),
@@ -178,6 +185,7 @@ def parse_robot_params(raw: dict) -> RobotParams:
         cart_velocity_max=tuple(float(x) for x in _arr(lim["cart_velocity_max"], (2,))),
         tcp_wrench_max=tuple(float(x) for x in _arr(lim["tcp_wrench_max"], (2,))),
         experiment_contact_s=_contact_s(raw.get("experiments", {}).get("contact_s", {}), n),
+        experiment_gains=_experiment_gains(raw.get("experiments", {})),
     )
     # Spring damping needs the link inertia seen by each joint: computed with the rigid model.
     from anycontact.common.lwr_model import LwrModel  # local import: the model is built from these params
@@ -195,6 +203,18 @@ def _contact_s(table: dict, n: int) -> tuple[tuple[int, float], ...]:
         if not 1 <= k <= n or not 0.0 <= v <= 1.0:
             raise ValueError(f"[experiments] contact_s: link 1..{n} and s 0..1, got {link} = {s}")
         out.append((k, v))
+    return tuple(sorted(out))
+
+
+def _experiment_gains(table: dict) -> tuple[tuple[str, str, float], ...]:
+    """``[experiments.impedance]`` / ``[experiments.force]`` gain tables as sorted (mode, gain, value) triples."""
+    out = []
+    for mode in ("impedance", "force"):
+        for k, v in table.get(mode, {}).items():
+            out.append((mode, str(k), float(v)))
+    unknown = set(table) - {"contact_s", "impedance", "force"}
+    if unknown:
+        raise ValueError(f"[experiments]: unknown keys {sorted(unknown)}")
     return tuple(sorted(out))
 
 

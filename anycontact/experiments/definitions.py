@@ -59,11 +59,17 @@ class Experiment:
         return {"name": f"experiment_{self.name}", "description": self.title, "contact": contacts}
 
     def for_robot(self, params: Any) -> Experiment:
-        """This experiment on the robot of ``params``: its start pose fixed (:meth:`start_deg`) and each
-        contact placed where the robot's parameter file says (``[experiments] contact_s``)."""
+        """This experiment on the robot of ``params``: its start pose fixed (:meth:`start_deg`), each contact
+        placed where the robot's parameter file says (``[experiments] contact_s``) and the gains of its mode
+        that the file sets (``[experiments.impedance]`` / ``[experiments.force]``) replacing the paper's."""
         where = dict(params.experiment_contact_s)
         contacts = tuple({**c, "s": where[c["link"]]} if c["link"] in where else dict(c) for c in self.contacts)
-        return replace(self, contacts=contacts, q0_deg=self.start_deg(params))
+        request = {k: dict(v) if isinstance(v, dict) else v for k, v in self.request.items()}
+        mode = request.get("mode")
+        for m, gain, value in params.experiment_gains:
+            if m == mode:
+                request[m][gain] = value
+        return replace(self, contacts=contacts, q0_deg=self.start_deg(params), request=request)
 
 
 def _push(link: int, t: float, d, force: float, hold: float = 2.5, ramp: float = 0.4, release: float = 0.4, **kw):

@@ -33,7 +33,8 @@ class EmulatorConfig:
     mass_scale: tuple[float, ...] | None = None
     mass_mismatch_std: float = 0.0  # > 0: scale ~ N(1, std) per link, seeded
     friction_scale: float = 1.0  # motor friction = published values * scale
-    friction_observer_hz: float = 10.0  # 0 = no friction compensation in the torque loop
+    #: the torque loop's friction observer [Hz], 0 = no friction compensation; None = the parameter file's
+    friction_observer_hz: float | None = None
     torque_derivative_gain: float | None = None  # K_S [s] of the torque loop; None = parameter file
     torque_loop_hz: float | None = None  # torque-loop rate; None = parameter file (4 kHz = every step)
     # sensors

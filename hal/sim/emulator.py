@@ -114,11 +114,12 @@ class LwrEmulator:
         if self.n_sub % self.loop_decimation or loop_hz < 1000.0 - 1e-9:
             raise ValueError("torque_loop_hz must be >= 1 kHz and divide the period into whole physics steps")
         self.mass_scale = self._mass_scale(cfg, n)
+        observer_hz = p.friction_observer_hz if cfg.friction_observer_hz is None else cfg.friction_observer_hz
         self.arm = ElasticArm(
             p,
             physics_params(p, self.mass_scale, cfg.friction_scale),
             dt=cfg.physics_dt,
-            friction_observer_hz=cfg.friction_observer_hz,
+            friction_observer_hz=observer_hz,
             torque_derivative_gain=cfg.torque_derivative_gain,
             human=True,
         )
