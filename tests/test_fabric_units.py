@@ -254,7 +254,7 @@ def test_the_robot_stops_first_and_the_recorder_last() -> None:
     other service's stop, then drains its queue with nothing feeding it."""
     from anycontact.launcher.supervisor import Proc, stop_order
 
-    for name in ("sim", "sim-inproc", "real", "secure", "multi-host"):
+    for name in ("sim", "sim-inproc", "real", "secure", "multi-host", "sim-iiwa", "real-iiwa"):
         prof = load_profile(name)
         procs = {n: Proc(prof.services[n]) for n in start_order(prof.services)}
         order = stop_order(procs)
@@ -266,7 +266,7 @@ def test_the_robot_stops_first_and_the_recorder_last() -> None:
 
 
 def test_shipped_profiles_load_and_bad_ones_are_refused() -> None:
-    for name in ("sim", "sim-inproc", "real"):
+    for name in ("sim", "sim-inproc", "real", "sim-iiwa", "real-iiwa"):
         prof = load_profile(name)
         assert "robot" in prof.services and prof.services["robot"].stop_first
         start_order(prof.services)

@@ -43,14 +43,14 @@ from anycontact.common.robot_params import load_robot_params
 from anycontact.common.timing import exact_stats
 
 
-def record(cycles: int, period_s: float) -> list[tuple]:
-    """(t, stamp_ns, q, qd, tau_J, points or None, state payload) per cycle from the emulator."""
+def record(cycles: int, period_s: float, robot: str = "lwr4") -> list[tuple]:
+    """(t, stamp_ns, q, qd, tau_J, points or None, state payload) per cycle from the emulator of ``robot``."""
     from anycontact.common.estimation.velocity import VelocityFilter
     from anycontact.evaluation.estimator_motion import enter_position_command_mode
     from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
 
-    params = load_robot_params()
-    emu = LwrEmulator(EmulatorConfig(scenario="single_push_link5", seed=0, period_s=period_s), params)
+    params = load_robot_params(robot)
+    emu = LwrEmulator(EmulatorConfig(scenario="single_push_link5", seed=0, period_s=period_s, robot=robot), params)
     cmd, req = enter_position_command_mode(emu)
     q0, t0 = emu.measurement.msr_jnt_pos.copy(), emu.measurement.timestamp
     vf = VelocityFilter(period_s, 40.0)
@@ -74,10 +74,10 @@ def record(cycles: int, period_s: float) -> list[tuple]:
     return rows
 
 
-def run(rows: list[tuple], service_path: bool, period_s: float) -> tuple[np.ndarray, int]:
+def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4") -> tuple[np.ndarray, int]:
     import time
 
-    params = load_robot_params()
+    params = load_robot_params(robot)
     est = ContactEstimator(params, period_s=period_s)
     dec = m.Decoder(m.RobotStateView)  # what the service decodes
     writer = EstimateWriter(est)
@@ -116,11 +116,12 @@ def main(argv: list[str]) -> int:
                     help="report path (default .bench/estimator.json, with --accuracy .bench/estimator_accuracy.json)")
     ap.add_argument("--accuracy", action="store_true", help="the before/after accuracy table in motion (issue 20)")
     ap.add_argument("--quick", action="store_true", help="with --accuracy: one seed per case family")
+    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")
     if args.accuracy:
-        return accuracy(args.out or BENCH_DIR / "estimator_accuracy.json", args.quick)
+        return accuracy(args.out or BENCH_DIR / "estimator_accuracy.json", args.quick, args.robot)
     args.out = args.out or BENCH_DIR / "estimator.json"
     from anycontact.common import rt
     from anycontact.common.pipeline import warm_up
@@ -129,11 +130,11 @@ def main(argv: list[str]) -> int:
     print(line(host))
     sched = rt.set_fifo(args.rt_priority) if args.rt_priority else "scheduler: unchanged"
     print(sched)
-    warm_up(load_robot_params(), args.period)
-    rows = record(args.cycles, args.period)
+    warm_up(load_robot_params(args.robot), args.period)
+    rows = record(args.cycles, args.period, args.robot)
     results = {}
     for name, service in (("step", False), ("service_path", True)):
-        times, detected = run(rows, service, args.period)
+        times, detected = run(rows, service, args.period, args.robot)
         stats = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(times[5:]).items()}  # µs
         stats["detected_cycles"] = detected
         results[name] = stats
@@ -143,14 +144,15 @@ def main(argv: list[str]) -> int:
     verdict = {"target_p50_us": 50.0, "target_p99_us": 100.0,
                "met": bool(sp["p50"] <= 50.0 and sp["p99"] <= 100.0)}
     print(f"service path vs target p50 <= 50 / p99 <= 100 us: {'met' if verdict['met'] else 'NOT met'}")
-    report = {"benchmark": "estimator", "unit": "microseconds per robot cycle", "cycles": args.cycles,
+    report = {"benchmark": "estimator", "robot": args.robot, "unit": "microseconds per robot cycle",
+              "cycles": args.cycles,
               "period_s": args.period, "scheduler": sched, "host": host, "results": results, "target": verdict}
     write_report(args.out, report)
     print(f"bench estimator: wrote {args.out}")
     return 0
 
 
-def accuracy(out: Path, quick: bool) -> int:
+def accuracy(out: Path, quick: bool, robot: str = "lwr4") -> int:
     """``--accuracy``: record the cases, evaluate before/after, print the table, write the JSON."""
     import time
 
@@ -159,7 +161,7 @@ def accuracy(out: Path, quick: bool) -> int:
     host = describe()
     print(line(host))
     t0 = time.perf_counter()
-    report = accuracy_table(load_robot_params(), quick=quick)
+    report = accuracy_table(load_robot_params(robot), quick=quick)
     print(format_table(report))
     report.update({"benchmark": "estimator_accuracy", "host": host, "quick": quick,
                    "elapsed_s": time.perf_counter() - t0})
