@@ -125,5 +125,10 @@ def make_backend(config: Mapping[str, object], period_s: float | None = None, ro
         from anycontact.hal.sunrise.backend import SunriseBackend
 
         check_backend_config({"kind": kind, **d})
-        return SunriseBackend(**d)  # type: ignore[arg-type]
+        limit = None
+        if robot is not None:
+            from anycontact.common.robot_params import load_robot_params
+
+            limit = load_robot_params(robot).tau_max
+        return SunriseBackend(**d, torque_limit=limit)  # type: ignore[arg-type]
     raise BackendConfigError(f"unknown backend kind {kind!r}; expected one of {list(KINDS)}")

@@ -247,3 +247,44 @@ def test_fuzzed_datagrams_never_crash_the_emulator_nor_reach_the_arm() -> None:
     assert fuzzed["sunrise"]["session_state"] == "COMMANDING_ACTIVE"
     assert fuzzed["sunrise"]["counters"]["overlay_errors"] == 0
     assert np.array_equal(fuzz_q, clean_q)  # nothing of it reached the arm
+
+
+def test_backend_reports_the_overlay_like_the_krl_program_and_renders_a_hold_spring_within_the_limits() -> None:
+    """The robot service reads the running overlay from ``krl.int`` (strategy 30, phase COMMAND); its fallback
+    hold (a commanded joint stiffness) leaves as a spring torque, clamped into the robot's torque limits."""
+    from anycontact.hal.backends import make_backend
+    from anycontact.hal.interface import CmdFlags
+    from anycontact.hal.krl_channel import ACT_PHASE, ACT_STRATEGY, KrlPhase
+
+    cab = _cabinet()
+    mon, cmd = MonitoringCodec(), CommandCodec()
+    client = SunriseSession()
+    for k in range(60):
+        client.receive(bytes(mon.encode(cab.monitoring_message(k + 1))))
+        cab.step(cmd.decode(bytes(client.answer())), LATENCY_S)
+    assert cab.state == SessionState.COMMANDING_ACTIVE
+    backend = make_backend({"kind": "sunrise", "bind": "127.0.0.1", "port": 0}, 0.005, "iiwa7")
+    backend.open()
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    peer.bind(("127.0.0.1", 0))
+    peer.settimeout(2.0)
+    tau_max = np.array([176, 176, 110, 110, 110, 40, 40], dtype=float)
+    try:
+        out = Command()
+        out.flags = TORQUE_MODE_FLAGS
+        for seq, (k, dq) in enumerate(((300.0, 0.1), (5000.0, 1.0)), start=100):
+            peer.sendto(bytes(mon.encode(cab.monitoring_message(seq))), ("127.0.0.1", backend.port))
+            meas = backend.receive(2.0)
+            assert meas is not None
+            assert int(meas.krl.int[ACT_STRATEGY]) == 30 and int(meas.krl.int[ACT_PHASE]) == KrlPhase.COMMAND
+            out.jnt_pos[:] = meas.msr_jnt_pos + dq
+            out.jnt_stiffness[:] = k
+            out.add_jnt_trq[:] = 1.0
+            assert out.flags & CmdFlags.JNTSTIFF
+            backend.send(out)
+            c = cmd.decode(peer.recv(2048))
+            assert c is not None
+            assert np.allclose(c.joint_torque, np.minimum(1.0 + k * dq, tau_max)), c.joint_torque
+    finally:
+        backend.close()
+        peer.close()

@@ -129,7 +129,10 @@ class SunriseBackend(RobotBackend):
     kind = "sunrise"
 
     def __init__(self, bind: str = "0.0.0.0", port: int = DEFAULT_PORT, period_s: float = 0.005,
-                 disconnect_periods: int = 20, controller_address: str | None = None) -> None:
+                 disconnect_periods: int = 20, controller_address: str | None = None,
+                 torque_limit: np.ndarray | None = None) -> None:
+        """``torque_limit`` [Nm] per joint (the robot's ``tau_max``): a superposed torque with a rendered spring
+        (see the module docstring) is clamped into it, as the robot service's guard clamps what it sends."""
         self.bind, self.port = bind, int(port)
         self.period_s = float(period_s)
         self.disconnect_periods = int(disconnect_periods)
@@ -141,6 +144,7 @@ class SunriseBackend(RobotBackend):
         self._peer: tuple[str, int] | None = None
         self._last_rx = 0.0
         self._spring = np.zeros(7)  # [Nm] a commanded stiffness rendered as torque (TORQUE mode)
+        self._torque_limit = None if torque_limit is None else np.asarray(torque_limit, dtype=float).copy()
         self._faults = {"timeouts": 0, "foreign_sender": 0, "unsupported_command": 0, "command_mode_mismatch": 0}
 
     def open(self) -> None:
@@ -201,6 +205,8 @@ class SunriseBackend(RobotBackend):
                 np.subtract(command.jnt_pos, self.measurement.msr_jnt_pos, out=spring)
                 np.multiply(spring, command.jnt_stiffness, out=spring)
                 np.add(spring, tau, out=spring)
+                if self._torque_limit is not None:
+                    np.clip(spring, -self._torque_limit, self._torque_limit, out=spring)
                 tau = spring
             self.session.set_torque(tau)
         if flags & CmdFlags.TCPFT:
