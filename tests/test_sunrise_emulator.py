@@ -38,6 +38,18 @@ def _cabinet(**app) -> SunriseCabinet:
     return SunriseCabinet(LwrEmulator(EmulatorConfig(robot="iiwa7", scenario=None)), SunriseAppConfig(**app))
 
 
+def _active_cabinet() -> tuple[SunriseCabinet, MonitoringCodec, CommandCodec]:
+    """A cabinet driven into COMMANDING_ACTIVE (60 periods answered by a client holding the arm), its codecs."""
+    cab = _cabinet()
+    mon, cmd = MonitoringCodec(), CommandCodec()
+    client = SunriseSession()
+    for k in range(60):
+        client.receive(bytes(mon.encode(cab.monitoring_message(k + 1))))
+        cab.step(cmd.decode(bytes(client.answer())), LATENCY_S)
+    assert cab.state == SessionState.COMMANDING_ACTIVE
+    return cab, mon, cmd
+
+
 def _torque(k: int) -> np.ndarray:
     """The test's torque command in cycle k [Nm]: small, different per joint and cycle."""
     return 0.5 * np.sin(0.05 * k + np.arange(7))
@@ -124,13 +136,7 @@ def test_session_reaches_commanding_active_holds_the_arm_and_restarts_after_poor
 
 
 def test_a_command_without_the_mode_fields_ends_the_overlay_and_never_drives_the_arm() -> None:
-    cab = _cabinet()
-    mon, cmd = MonitoringCodec(), CommandCodec()
-    client = SunriseSession()
-    for k in range(60):
-        client.receive(bytes(mon.encode(cab.monitoring_message(k + 1))))
-        cab.step(cmd.decode(bytes(client.answer())), LATENCY_S)
-    assert cab.state == SessionState.COMMANDING_ACTIVE
+    cab, _, _ = _active_cabinet()
     bad = CommandMessage()
     bad.present = 0  # the header alone: no jointPosition / jointTorque in TORQUE mode
     bad.sequence_counter, bad.reflected_sequence_counter = 999, 61
@@ -256,13 +262,7 @@ def test_backend_reports_the_overlay_like_the_krl_program_and_renders_a_hold_spr
     from anycontact.hal.interface import CmdFlags
     from anycontact.hal.krl_channel import ACT_PHASE, ACT_STRATEGY, KrlPhase
 
-    cab = _cabinet()
-    mon, cmd = MonitoringCodec(), CommandCodec()
-    client = SunriseSession()
-    for k in range(60):
-        client.receive(bytes(mon.encode(cab.monitoring_message(k + 1))))
-        cab.step(cmd.decode(bytes(client.answer())), LATENCY_S)
-    assert cab.state == SessionState.COMMANDING_ACTIVE
+    cab, mon, cmd = _active_cabinet()
     backend = make_backend({"kind": "sunrise", "bind": "127.0.0.1", "port": 0}, 0.005, "iiwa7")
     backend.open()
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
