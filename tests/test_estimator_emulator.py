@@ -190,7 +190,8 @@ def test_static_pushes_links_4_to_7_against_emulator_ground_truth(params: RobotP
     _, _, rows = _table(params, pushes)
     k_i = EstimatorConfig().residual.gains(7).max()
     for w in rows:
-        assert w.rank == 3, w
+        # rank 3, except link 4 pushed along -z: that point's σ_3 is under the 7 cm rank rule (rank 2)
+        assert w.rank == 3 or (w.rank == 2 and w.link == 4 and w.direction == [0, 0, -1]), w
         assert w.force_error <= w.bound, w
         assert w.residual_error <= 0.02, w
         assert w.delay <= 3.0 / k_i, w

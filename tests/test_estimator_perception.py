@@ -4,7 +4,7 @@ anycontact/evaluation/force_check.py: one emulator run through static pushes at 
 table's pose; two estimators read the same measurements, one fed the ground-truth contact point,
 one fed the point the perception localiser finds in the kinect-sim depth image of the emulator's
 true state (30 Hz, 2 cycles late, capture-stamped). The pushes are chosen so the comparison means
-something: the estimator observes the force (rank 3, σ_min of J_c ≥ 2 x its threshold), the
+something: the estimator observes the force (rank 3, σ_min of J_c ≥ 1.4 x its threshold), the
 camera sees the hand and the touched link is unambiguous. Run with ``-s`` for the table; the
 full table (every selected push) is ``anycontact bench perception_force``.
 
@@ -42,7 +42,7 @@ def test_push_selection_keeps_observable_visible_pushes_on_links_4_to_6(candidat
     kept = [c for c in candidates if c.kept]
     assert {c.link for c in kept} >= {4, 5, 6}, [(c.link, c.direction, c.reason) for c in candidates]
     for c in kept:
-        assert c.sigma_min_m >= 2 * EstimatorConfig().force.sigma_min and c.hand_pixels >= 300
+        assert c.sigma_min_m >= fc.SIGMA_MARGIN * EstimatorConfig().force.sigma_min and c.hand_pixels >= 300
         assert c.clearance_m >= 0.02 and c.facing >= 0.2
 
 

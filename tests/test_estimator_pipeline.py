@@ -51,6 +51,7 @@ class PushResult:
     isolated: int
     expected_isolated: int
     rank: int
+    sigma: tuple[float, float, float]  # [m] the estimate's singular values
 
 
 def run_push(params: RobotParams, link: int, force: np.ndarray, seconds: float = 0.9) -> PushResult:
@@ -85,12 +86,14 @@ def run_push(params: RobotParams, link: int, force: np.ndarray, seconds: float =
         residual_error=float(np.linalg.norm(out.r - tau_ext) / max(np.linalg.norm(tau_ext), 1e-9)),
         delay=t_detect - t_on, isolated=out.isolated_link,
         expected_isolated=int(above.max()) + 1 if above.size else 0, rank=out.rank,
+        sigma=tuple(float(x) for x in out.sigma[:3]),
     )
 
 
 @pytest.mark.parametrize("link", [4, 5, 6, 7])
 def test_static_push_table_links_4_to_7(params: RobotParams, link: int) -> None:
     k_i = EstimatorConfig().residual.gains(7)
+    sigma_min = EstimatorConfig().force.sigma_min
     rows = []
     for d, direction in enumerate(DIRECTIONS):
         for magnitude in (5.0, 30.0):
@@ -100,11 +103,13 @@ def test_static_push_table_links_4_to_7(params: RobotParams, link: int) -> None:
             print(f"link {link} dir {d} |F| {magnitude:4.1f} N: err {res.force_error:.3f} N (bound {res.bound:.2f})"
                   f" r-err {100 * res.residual_error:.3f} % delay {1000 * res.delay:.0f} ms rank {res.rank}"
                   f" isolated {res.isolated} (>= {res.expected_isolated})")
-            assert res.rank == 3
+            # rank 3 unless the weakest direction is under the rank rule's threshold (σ_min, 7 cm)
+            assert res.rank == 3 or (res.rank == 2 and res.sigma[2] <= sigma_min < res.sigma[1]), res
             assert res.force_error <= res.bound
             assert res.residual_error <= 0.02
             assert res.delay <= 3.0 / k_i.max()
             assert res.expected_isolated <= res.isolated <= link
+    assert sum(r.rank < 3 for r in rows) <= 2  # at this pose: at most one of the six surface points (link 4, -z)
 
 
 @pytest.mark.parametrize("link", [1, 2, 3])

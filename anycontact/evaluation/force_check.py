@@ -115,7 +115,12 @@ def _candidate(params: RobotParams, model: LwrModel, sim, vis, link: int, d: tup
     return c
 
 
-def select_pushes(params: RobotParams, sim, *, links=(4, 5, 6, 7), sigma_margin: float = 2.0,
+#: a kept push's σ_min of J_c is at least this times the estimator's sigma_min (1.4 x 7 cm ≈ 10 cm,
+#: the absolute margin this check had with the earlier 5 cm rule)
+SIGMA_MARGIN = 1.4
+
+
+def select_pushes(params: RobotParams, sim, *, links=(4, 5, 6, 7), sigma_margin: float = SIGMA_MARGIN,
                   min_hand_pixels: int = 300, min_clearance_m: float = 0.02,
                   min_facing: float = 0.2) -> list[Candidate]:
     """Every candidate (link x direction) with its figures; ``kept`` marks the chosen pushes."""

@@ -15,15 +15,26 @@ force along the corresponding direction v_i turns the joints). Directions v_i wi
   λ = ``damping`` [m]; continuous through singular poses but biased towards zero by
   σ²/(σ² + λ²) in every direction (about 1 - (λ/σ)² for σ ≫ λ).
 
-Why σ_min = 0.05 m by default (the rank rule): a residual error δr [Nm] becomes a force error
+Why σ_min = 7 cm by default (the rank rule): a residual error δr [Nm] becomes a force error
 δr / σ along v_i. The residual's per-cycle noise is c_r ≈ 0.02 Nm (0.05 Nm torque-sensor noise
-through K_I = 50 1/s, measured on the emulator), so a direction with σ = 5 cm already carries
-0.4 N of noise per cycle, and no smoothing that still lets a push settle within ~0.3 s brings it
-below the issue's 0.3 N (p95): such directions are reported unobservable rather than noisy.
-Points close to a joint axis (a link-4 point near the elbow, σ_3 = 0.5-4 cm) therefore give
-rank 2; contacts on links 1-3 keep the directions they really have (a point on link 1 at radius
-≥ 0.07 m from the A1 axis has σ ≥ 0.07 m for the tangential direction); contacts on link 4 and
-beyond give rank 3 away from singular poses and axes. (The estimator before issue 20 used 3 cm.)
+through K_I = 50 1/s, measured on the emulator) plus a slowly varying error of 0.01-0.02 Nm while
+the arm moves, so a direction with σ = 5 cm carries 0.4 N of noise per cycle and a 0.2-0.4 N bias;
+no smoothing that still lets a push settle within ~0.3 s brings that below the issue's 0.3 N
+(p95): such directions are reported unobservable rather than noisy. Measured on the generated
+pushes of ``anycontact bench estimator --accuracy`` (48 moving, 48 static): σ_min = 5 / 6 / 7 cm
+pass 39 / 41 / 45 moving and 46 / 47 / 48 static pushes, with 8 / 10 / 13 and 15 / 17 / 19 of
+them at rank < 3. Points close to a joint axis (a link-4 point near the elbow, σ_3 = 0.5-6 cm)
+therefore give rank 2 (rank 1 very close to a stretched elbow): F̂ has no component along the
+direction that would turn A4 with a lever arm under 7 cm, the estimate says so (``rank``,
+``basis``, ``sigma``), and the controller acts only on what is observable. Contacts on links 1-3
+keep the directions they really have (a point on link 1 at radius ≥ 0.07 m from the A1 axis has
+σ ≥ 0.07 m for the tangential direction); contacts on link 4 and beyond give rank 3 away from
+singular poses and axes. (The estimator before issue 20 used 3 cm, its first pass 5 cm.)
+
+Rank hysteresis (``sigma_hysteresis``, one contact): a direction that was observable stays so
+while σ > σ_min, one that was not needs σ > σ_min (1 + 0.2). Without it a σ hovering at σ_min
+while the arm moves flips the rank every few cycles, and each flip restarts that direction's
+estimate (p95 up to 0.64 N on such pushes, 0.35 N with it).
 
 The caller (:class:`~anycontact.common.estimation.estimator.ContactEstimator`) adds two things
 on top of eq. (7), both for the single-contact case that the controller acts on:
@@ -66,8 +77,11 @@ class ForceConfig(ConfigStruct, frozen=True):
     """Pseudoinverse parameters (see the module docstring)."""
 
     method: str = "svd"
-    sigma_min: float = 0.05  # [m] observability threshold on the singular values of J_cᵀ
+    sigma_min: float = 0.07  # [m] observability threshold on the singular values of J_cᵀ
     damping: float = 0.02  # [m] λ of the damped least squares
+    #: rank hysteresis (one contact): a direction that was not observable last cycle needs
+    #: σ > sigma_min (1 + sigma_hysteresis) to become observable; one that was stays while σ > sigma_min
+    sigma_hysteresis: float = 0.2
     #: F̂ from the Jacobian filtered like the residual (no lag error for a steady force while the arm moves)
     lag_compensation: bool = True
     #: [m] σ_ref of the conditioning-matched smoothing (directions with σ < σ_ref); 0 = off
@@ -84,6 +98,8 @@ class ForceConfig(ConfigStruct, frozen=True):
             raise ValueError(f"force method must be one of {FORCE_METHODS}, got {self.method!r}")
         if not self.sigma_min > 0.0 or not self.damping > 0.0:
             raise ValueError("sigma_min and damping must be > 0")
+        if not 0.0 <= self.sigma_hysteresis <= 1.0:
+            raise ValueError("sigma_hysteresis must be in [0, 1]")
         if min(self.smoothing_sigma, self.smoothing_max_s, self.smoothing_noise, self.smoothing_gate) < 0.0:
             raise ValueError("smoothing_sigma, smoothing_max_s, smoothing_noise and smoothing_gate must be >= 0")
 

@@ -44,16 +44,20 @@ Decision (``mode``): the statistic is max_i |x_i| / θ_i ("max", a per-joint tes
 ‖x ⊘ θ‖₂ ("l2", one test on the normalised norm, more sensitive to forces spread over several
 joints). Each test has its own latch: it is set after ``on_cycles`` consecutive cycles with
 statistic > 1 and cleared after ``off_cycles`` consecutive cycles with statistic below its
-release level: ``release_ratio`` for the onset test (θ_off = release_ratio · θ_onset: amplitude
-hysteresis around the baseline), 1 for the absolute test (a model error may legitimately sit
+release level: for the onset test θ_off = release_ratio · onset_base + the model-error part of
+θ_onset (amplitude hysteresis around the baseline on the base only: once a contact is gone, c still
+holds the model error's change since the baseline froze, which the bound covers only whole — with
+θ_off = release_ratio · θ_onset a contact in fast motion with ±5 % masses stayed latched for 1.5 s
+after its release), 1 for the absolute test (a model error may legitimately sit
 anywhere below θ_abs, so only the time hysteresis of ``off_cycles`` applies there).
 ``detected`` = either latch set; ``ratio`` is the larger statistic. (Separate latches: a model
 error just under the absolute threshold must not hold a contact that the onset test has seen go.)
 
 Defaults (a documented choice, measured by ``anycontact bench estimator --accuracy`` and checked
 by tests/test_estimator_motion.py: no false detection in free motion at 1.5 rad/s on every joint
-with ±5 % link masses from three poses, the largest decision ratio 0.89; 3 N steps on links 4-7
-detected within 45 ms at rest and at 0.6 rad/s): base = [0.8, 0.8, 0.5, 0.5, 0.3, 0.2, 0.2] Nm,
+with ±5 % link masses from three poses, the largest decision ratio 0.85; 3 N steps on links 4-7
+detected within 50 ms at rest and at 0.6 rad/s with ±5 % link masses, median 15 ms): base = [0.8,
+0.8, 0.5, 0.5, 0.3, 0.2, 0.2] Nm,
 ε = 5 % (the issue's mismatch specification), κ = 0.05, onset_base = [0.4, 0.4, 0.3, 0.3, 0.2,
 0.15, 0.15] Nm (≥ 5 σ of the residual's torque-sensor noise on the wrist), baseline 0.2 s
 tracked while the onset statistic is below 0.5, warm-up 0.1 s (5/K_I), release at 50 %, on
@@ -94,6 +98,9 @@ class DetectionConfig(ConfigStruct, frozen=True):
     baseline_time_s: float = 0.2  # [s] onset-test baseline; 0 = off
     warmup_s: float = 0.1  # [s] after a (re)start: baseline follows r, onset test off
     release_ratio: float = 0.5
+    #: True: θ_off = release_ratio · onset_base + the model-error part of θ_onset; False:
+    #: release_ratio · θ_onset (the first issue-20 version; see the module docstring)
+    release_on_base: bool = True
     #: the baseline stops following r while the onset statistic exceeds this (1 = only once detected)
     track_ratio: float = 0.5
     on_cycles: int = 1
@@ -189,9 +196,9 @@ class ContactDetector:
         self._cfg_f = np.array([cfg.mass_uncertainty, self._kappa, cfg.isolation_ratio, cfg.baseline_time_s,
                                 cfg.warmup_s, cfg.track_ratio, cfg.release_ratio, self.regressor.g0])
         self._cfg_i = np.array([cfg.on_cycles, cfg.off_cycles, kern.STAT_MAX if cfg.mode == "max" else kern.STAT_L2,
-                                cfg.onset_model_bound, self.regressor.dynamic], dtype=np.int64)
-        #: [elapsed, ratio_absolute, ratio_onset, isolated link, ratio] (kernels.DF_*)
-        self._state_f = np.zeros(5)
+                                cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base], dtype=np.int64)
+        #: [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio] (kernels.DF_*)
+        self._state_f = np.zeros(6)
         #: [detected, onsets, absolute latch, its count, onset latch, its count] (kernels.DI_*)
         self._state_i = np.zeros(6, dtype=np.int64)
 

@@ -10,7 +10,18 @@ no lag, and q̈ for the detection bounds); the robot service's q̇ (40 Hz low-pa
 is used only with ``velocity = "input"``. Why: the residual balances p = M q̇ against τ_J of the
 same instant, and a late q̇ leaves 0.3-0.5 Nm in r at 1.5 rad/s — the false detections of issue
 20. The residual starts (p(0)) at the first sample whose q̇ is the parabola's and holds r while
-the velocity estimate restarts after a gap. The contact location arrives asynchronously (perception, ~30 Hz) through
+the velocity estimate restarts after a gap.
+
+Acceleration torque (``acceleration_torque_gain`` β): the residual uses τ + β ⊙ (M q̈). On the
+emulator's arm under 5 ms joint-position set points the sampled τ_J misses a fixed share of the
+inertial torque (with the exact model and the true q̇, r follows ≈ 2 % of the filtered M q̈ on
+A1/A2, 1 % on A4; commanding at 1-2 ms removes it, so it is the sampled response to the set-point
+steps, not the model). Identified by least squares of r against the filtered M q̈ in contact-free
+1.5 rad/s motions from three poses: β = 0.018-0.035 (A1), 0.021-0.023 (A2), 0.006-0.012 (A4),
+|β| < 0.015 elsewhere; it halves the rms of r on A1/A2 there (0.066 → 0.021, 0.097 → 0.045 Nm).
+A real arm needs its own identification (the same fit on a free motion; β = 0 turns it off).
+
+The contact location arrives asynchronously (perception, ~30 Hz) through
 :meth:`ContactEstimator.set_contact_points`: link (1..7) and point in that link's frame [m], with
 the monotonic stamp of the observation.
 
@@ -84,10 +95,18 @@ class EstimatorConfig(ConfigStruct, frozen=True):
     compensate_bias: bool = False
     fit_tolerance_abs: NonNegFloat = 1.0  # [Nm]
     fit_tolerance_rel: NonNegFloat = 0.2
+    #: β per joint (one value = every joint) [-]: the residual uses τ + β ⊙ (M q̈) — the measured
+    #: joint torque of an arm under 5 ms joint-position set points misses ≈ 2 % of the inertial
+    #: torque on A1/A2 (identified on the emulator with the exact model in free motion, see the
+    #: module docstring); 0 switches it off. q̈ is the estimator's own (0 with ``velocity = "input"``)
+    acceleration_torque_gain: tuple[float, ...] = (0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.velocity not in VELOCITY_SOURCES:
             raise ValueError(f"velocity must be one of {VELOCITY_SOURCES}, got {self.velocity!r}")
+        b = np.asarray(self.acceleration_torque_gain, dtype=float)
+        if b.ndim != 1 or b.size not in (1, 7) or not np.all(np.isfinite(b)) or np.any(np.abs(b) > 0.2):
+            raise ValueError("acceleration_torque_gain must be 1 or 7 finite values within ±0.2")
 
 
 def config_from_dict(raw: Mapping[str, Any], where: str = "estimator config") -> EstimatorConfig:
@@ -174,6 +193,9 @@ class ContactEstimator:
         self._jacs_f = list(self._jac[1])
         self._s3 = np.zeros((kern.S3_ROWS, 3))  # scratch: ẋ, J̇q̇, F̂, smoothed F̂, norms (kernels.S3_*)
         self._fit = np.zeros(n)
+        #: [β, the torque the residual used this cycle τ + β ⊙ M q̈] (kernels.estimator_cycle)
+        self._tq = np.zeros((2, n))
+        self._tq[0] = np.broadcast_to(np.asarray(cfg.acceleration_torque_gain, dtype=float), (n,))
         self._max_age_ns = int(cfg.max_point_age_s * 1e9)
         # the residual-filtered link Jacobian terms (kernels.filter_link_jacobians)
         self._jf = tuple(np.zeros(s) for s in ((n + 1, n, 3), (n + 1, n, 3, 3)) * 3)
@@ -182,14 +204,15 @@ class ContactEstimator:
         self._tau_r = 1.0 / float(np.mean(self.residual.K))  # [s] the residual's time constant
         self._cfg_f = np.array([fc.sigma_min, fc.damping, self._tau_r, fc.smoothing_sigma, fc.smoothing_max_s,
                                 fc.smoothing_noise, fc.smoothing_gate, cfg.fit_tolerance_abs, cfg.fit_tolerance_rel,
-                                self.period_s])  # kernels.EC_*
+                                self.period_s, fc.sigma_min * (1.0 + fc.sigma_hysteresis)])  # kernels.EC_*
         vel = self.velocity
         self._cfg_i = np.array([fc.lag_compensation, fc.method == "damped", fc.smoothing_sigma > 0.0,
                                 cfg.compensate_bias, cfg.force_only_when_detected, self._disc, self._max_age_ns,
                                 vel is not None, vel.max_gap if vel is not None else 0,
                                 self.model.coriolis_matrix], dtype=np.int64)  # kernels.ECI_*
         self._state_f = np.zeros(2)  # [t_prev, dt] (kernels.EF_*)
-        self._state_i = np.zeros(4, dtype=np.int64)  # [has previous, ready previous, valid, smoothing link] (EI_*)
+        #: [has previous, ready previous, valid, single contact's link, its rank] (EI_*)
+        self._state_i = np.zeros(5, dtype=np.int64)
         self._out_f = np.zeros(3)  # kernels.OF_*
         self._out_i = np.zeros(9, dtype=np.int64)  # kernels.OI_*
         # the velocity's arrays (an input q̇: unused stand-ins, q̈ = 0)
@@ -253,7 +276,7 @@ class ContactEstimator:
                              jf[0], jf[1], jf[2], jf[3], jf[4], jf[5], vqdd, reg.com, reg.mass, reg.Y,
                              det.baseline_Y, det._V, det._cfg_f, det._cfg_i, det._state_f, det._state_i, links, plink,
                              meta, out.r, out.threshold_on, out.link, out.point_link, out.point_world, out.force, basis,
-                             sigma, of, oi, self._jac, self._s3, self._fit)
+                             sigma, of, oi, self._jac, self._s3, self._fit, self._tq)
         out.t, out.stamp_ns = t, now_ns
         (out.detection_ratio, out.point_age_s, out.fit_error_norm) = of.tolist()
         (detected, out.isolated_link, status, out.n_contacts, valid, out.rank, link_ok, fit_ok,

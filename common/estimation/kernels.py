@@ -163,7 +163,8 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
                          mass_uncertainty: float, acceleration_uncertainty: float, onset_bound: bool, mode: int,
                          onset: bool, warmup: bool, isolation_ratio: float, baseline: np.ndarray, Y_base: np.ndarray,
                          Mqdd_base: np.ndarray, g_sens: np.ndarray, threshold_on: np.ndarray,
-                         threshold_onset: np.ndarray, contact_torque: np.ndarray, out: np.ndarray) -> None:
+                         threshold_onset: np.ndarray, contact_torque: np.ndarray, out: np.ndarray,
+                         release: float = 1.0) -> None:
     """One cycle of the detector's arithmetic (see :mod:`.detection`), after
     :func:`mass_error_regressor` filled ``Y`` and ``Mqdd``.
 
@@ -171,7 +172,10 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
     ``warmup``: the baseline b and its model terms (Ȳ, M̄q̈) follow r, Y and M q̈; c = r − b;
     θ_onset = onset_base + ε Σ_l |Y_il − Ȳ_il| + κ |M q̈ − M̄q̈| (``onset_bound``; else onset_base);
     statistics of r over θ_abs and (``onset``) of c over θ_onset. ``out`` = [ratio_absolute,
-    ratio_onset, isolated link (0..n)]."""
+    ratio_onset, isolated link (0..n), release statistic]: c over θ_off = ``release`` · onset_base +
+    the model-error part of θ_onset (the onset latch clears below 1; only the base is scaled by the
+    release ratio, because once the contact is gone c still holds the model error's change since
+    the baseline froze, which the bound covers only whole)."""
     n = r.shape[0]
     if warmup:
         for i in range(n):
@@ -193,6 +197,13 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
         contact_torque[i] = r[i] - baseline[i]
     out[0] = _statistic(r, threshold_on, mode)
     out[1] = _statistic(contact_torque, threshold_onset, mode) if onset else 0.0
+    m = 0.0
+    s2 = 0.0
+    for i in range(n if onset else 0):
+        v = abs(contact_torque[i]) / (threshold_onset[i] - (1.0 - release) * onset_base[i])
+        m = v if v > m else m
+        s2 += v * v
+    out[3] = m if mode == STAT_MAX else math.sqrt(s2)
     iso = 0
     for j in range(n - 1, -1, -1):
         if (abs(contact_torque[j]) > isolation_ratio * threshold_onset[j]
@@ -286,12 +297,16 @@ def filtered_point_jacobian(A_f: np.ndarray, B_f: np.ndarray, link: int, p_link:
 @nb.njit(**JIT)
 def single_contact_force(J: np.ndarray, r: np.ndarray, sigma_min: float, damped: bool, damping: float,
                          force: np.ndarray, basis: np.ndarray, sigma: np.ndarray, fit: np.ndarray,
-                         norms: np.ndarray) -> int:
+                         norms: np.ndarray, sigma_regain: float = 0.0, keep: int = 3) -> int:
     """F̂ = (J_cᵀ)^# r for one contact (3 x n Jacobian ``J``), from the eigen-decomposition of
     J Jᵀ = V diag(σ²) Vᵀ (the SVD of Jᵀ: singular values σ, right vectors V): truncated,
     F̂ = Σ_{σ_i > σ_min} v_i (v_iᵀ J r) / σ_i²; damped, v_i (v_iᵀ J r) / (σ_i² + λ²). ``basis``
-    columns = v_i by decreasing σ, ``fit`` = r − Jᵀ F̂, ``norms`` = [‖fit‖, ‖r‖]. Returns the rank
-    (σ_i > σ_min)."""
+    columns = v_i by decreasing σ, ``fit`` = r − Jᵀ F̂, ``norms`` = [‖fit‖, ‖r‖]. Returns the rank.
+
+    Rank hysteresis: the first ``keep`` directions (the previous cycle's rank) stay observable
+    while σ_i > σ_min; a direction beyond them becomes observable only once σ_i > max(σ_min,
+    ``sigma_regain``), so a σ_i hovering at σ_min does not flip the rank every few cycles (each flip
+    restarts that direction's estimate; measured in motion: p95 up to 0.64 N)."""
     n = r.shape[0]
     A = np.empty((3, 3))
     for i in range(3):
@@ -320,11 +335,13 @@ def single_contact_force(J: np.ndarray, r: np.ndarray, sigma_min: float, damped:
         for i in range(3):
             basis[i, c] = V[i, e]
         proj = V[0, e] * Jr[0] + V[1, e] * Jr[1] + V[2, e] * Jr[2]
-        if sg > sigma_min:
+        thr = sigma_min if c < keep or sigma_regain <= sigma_min else sigma_regain
+        observable = sg > thr and rank == c  # (σ decreasing: the observable ones come first)
+        if observable:
             rank += 1
         if damped:
             coef = proj / (s2 + damping * damping)
-        elif sg > sigma_min:
+        elif observable:
             coef = proj / s2
         else:
             coef = 0.0
@@ -393,7 +410,7 @@ def warm_up() -> None:
     Y, Yb = np.zeros((n, n)), np.zeros((n, n))
     mass_error_regressor(chain, np.zeros((n, 3)), np.ones(n), 9.81, e, m, True, Y, e.copy())
     detection_statistics(e, Y, e, np.ones(n), np.ones(n), 0.05, 0.05, True, 0, True, False, 1.0,
-                         e.copy(), Yb, e.copy(), e.copy(), e.copy(), e.copy(), e.copy(), np.zeros(3))
+                         e.copy(), Yb, e.copy(), e.copy(), e.copy(), e.copy(), e.copy(), np.zeros(4), 0.5)
     track_baseline(0.01, e, e.copy(), Y, Yb, e, e.copy())
     a3, b3 = np.zeros((n + 1, n, 3)), np.zeros((n + 1, n, 3, 3))
     filter_link_jacobians(chain, np.ones(n), 0.005, 0, JF_ADVANCE, a3, b3, a3.copy(), b3.copy(), a3.copy(), b3.copy())
@@ -472,22 +489,24 @@ def residual_advance(M: np.ndarray, C: np.ndarray, g: np.ndarray, qd: np.ndarray
 DV_BASE, DV_ONSET_BASE, DV_G_SENS, DV_THR_ON, DV_THR_ONSET, DV_BASELINE, DV_BASELINE_MQDD, DV_CONTACT = range(8)
 DV_MQDD, DV_ZERO = 8, 9
 DV_ROWS = 10
-#: its scalars: float [elapsed, ratio_absolute, ratio_onset, isolated link, ratio],
+#: its scalars: float [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio],
 #: int [detected, onsets, absolute latch state, its count, onset latch state, its count]
-DF_ELAPSED, DF_RATIO_ABS, DF_RATIO_ONSET, DF_ISOLATED, DF_RATIO = range(5)
+DF_ELAPSED, DF_RATIO_ABS, DF_RATIO_ONSET, DF_ISOLATED, DF_RATIO_RELEASE, DF_RATIO = range(6)
 DI_DETECTED, DI_ONSETS, DI_LATCH_ABS, DI_LATCH_ONSET = 0, 1, 2, 4
 #: config float [ε, κ, isolation_ratio, baseline_time_s, warmup_s, track_ratio, release_ratio, g0],
-#: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic]
+#: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic, release scales only the base]
 DC_EPS, DC_KAPPA, DC_ISO, DC_BASELINE_T, DC_WARMUP, DC_TRACK, DC_RELEASE, DC_G0 = range(8)
-DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC = range(5)
+DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE = range(6)
 
 
 @nb.njit(**JIT)
-def latch_update(state: np.ndarray, at: int, x: float, release: float, on: int, off: int) -> bool:
+def latch_update(state: np.ndarray, at: int, x: float, release: float, on: int, off: int,
+                 x_off: float = -1.0) -> bool:
     """Hysteresis (state[at] the flag, state[at + 1] the count): set after ``on`` cycles with
-    x > 1, cleared after ``off`` cycles with x < ``release``."""
+    x > 1, cleared after ``off`` cycles with x < ``release`` (or, ``x_off`` ≥ 0, with x_off < 1)."""
     if state[at]:
-        state[at + 1] = state[at + 1] + 1 if x < release else 0
+        low = x_off < 1.0 if x_off >= 0.0 else x < release
+        state[at + 1] = state[at + 1] + 1 if low else 0
         if state[at + 1] >= off:
             state[at] = 0
             state[at + 1] = 0
@@ -512,12 +531,13 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
     detection_statistics(r, Y, V[DV_MQDD], V[DV_BASE], V[DV_ONSET_BASE], cfg_f[DC_EPS], cfg_f[DC_KAPPA],
                          cfg_i[DCI_BOUND] != 0, cfg_i[DCI_MODE], onset, tracking and not onset, cfg_f[DC_ISO],
                          V[DV_BASELINE], Y_base, V[DV_BASELINE_MQDD], V[DV_G_SENS], V[DV_THR_ON], V[DV_THR_ONSET],
-                         V[DV_CONTACT], state_f[DF_RATIO_ABS:DF_ISOLATED + 1])
+                         V[DV_CONTACT], state_f[DF_RATIO_ABS:DF_RATIO_RELEASE + 1], cfg_f[DC_RELEASE])
     ra, ro = state_f[DF_RATIO_ABS], state_f[DF_RATIO_ONSET]
     state_f[DF_RATIO] = ra if ra > ro else ro
     was = state_i[DI_DETECTED] != 0
     a = latch_update(state_i, DI_LATCH_ABS, ra, 1.0, cfg_i[DCI_ON], cfg_i[DCI_OFF])
-    o = latch_update(state_i, DI_LATCH_ONSET, ro, cfg_f[DC_RELEASE], cfg_i[DCI_ON], cfg_i[DCI_OFF])
+    o = latch_update(state_i, DI_LATCH_ONSET, ro, cfg_f[DC_RELEASE], cfg_i[DCI_ON], cfg_i[DCI_OFF],
+                     state_f[DF_RATIO_RELEASE] if cfg_i[DCI_RELEASE_BASE] else -1.0)
     detected = a or o
     state_i[DI_DETECTED] = 1 if detected else 0
     if detected and not was:
@@ -530,14 +550,15 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
 
 
 #: ContactEstimator scalars: float [t_prev, dt], int [has a previous sample, velocity ready at the
-#: previous sample, residual input valid, smoothing link]
+#: previous sample, residual input valid, the single contact's link last cycle (0: none), its rank]
 EF_T_PREV, EF_DT = 0, 1
-EI_HAS_PREV, EI_READY_PREV, EI_VALID, EI_SMOOTH_LINK = 0, 1, 2, 3
-#: its config: float [sigma_min, damping, τ_r, smoothing σ_ref, τ_max, noise, gate, fit tol abs, rel, period_s],
+EI_HAS_PREV, EI_READY_PREV, EI_VALID, EI_SMOOTH_LINK, EI_RANK_PREV = 0, 1, 2, 3, 4
+#: its config: float [sigma_min, damping, τ_r, smoothing σ_ref, τ_max, noise, gate, fit tol abs, rel, period_s,
+#: σ a direction needs to become observable again],
 #: int [lag compensation, damped, smoothing, compensate bias, force only when detected, discretisation,
 #: max point age ns, quadratic velocity, velocity max_gap, the model computes the Coriolis matrix]
 EC_SIGMA_MIN, EC_DAMPING, EC_TAU_R, EC_SMOOTH_SIGMA, EC_SMOOTH_MAX, EC_SMOOTH_NOISE, EC_SMOOTH_GATE = range(7)
-EC_FIT_ABS, EC_FIT_REL, EC_PERIOD = 7, 8, 9
+EC_FIT_ABS, EC_FIT_REL, EC_PERIOD, EC_SIGMA_REGAIN = 7, 8, 9, 10
 ECI_LAG, ECI_DAMPED, ECI_SMOOTH, ECI_BIAS, ECI_FORCE_ONLY, ECI_DISC, ECI_MAX_AGE, ECI_QUADRATIC, ECI_MAX_GAP = range(9)
 ECI_WITH_C = 9
 #: the point report: int [count, valid, oldest stamp ns]
@@ -607,7 +628,7 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
                     out_r: np.ndarray, out_thr: np.ndarray, out_link: np.ndarray, out_point_link: np.ndarray,
                     out_point_world: np.ndarray, out_force: np.ndarray, basis: np.ndarray, sigma: np.ndarray,
                     out_f: np.ndarray, out_i: np.ndarray,
-                    jacs: np.ndarray, s3: np.ndarray, fit: np.ndarray) -> None:
+                    jacs: np.ndarray, s3: np.ndarray, fit: np.ndarray, tq: np.ndarray) -> None:
     """The estimator's cycle after Pinocchio's dynamics (M, C, g of (q, q̇) in ``*_pin``), in one
     call: the model's terms and chain (:func:`~anycontact.common.kernels.model_terms`), the residual
     (:func:`residual_advance`), the residual-filtered link Jacobians, the detector
@@ -615,11 +636,20 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
     results go into the estimate's arrays and ``out_f`` / ``out_i`` (OF_* / OI_*). With several
     contacts the kinematics are done here and ``out_i[OI_MULTI]`` asks the caller for the forces.
     ``A_*``, ``B_*``: the arrays of :func:`filter_link_jacobians`; ``jacs`` (2, N, 3, n):
-    the points' Jacobians and their filtered ones."""
+    the points' Jacobians and their filtered ones. ``tq`` (2, n): row 0 the acceleration torque
+    gain β, row 1 the torque the residual uses, τ + β ⊙ (M q̈) [Nm] (:class:`~.estimator.EstimatorConfig`)."""
     ck.model_terms(M_pin, C_pin, g_pin, nle_pin, model_q, model_qd, added_inertia, cfg_i[ECI_WITH_C] != 0, z_offset,
                 axis, M, C, g, nle, cq, chain, rot)
     dt = state_f[EF_DT]
-    residual_advance(M, C, g, model_qd, tau, t, state_i[EI_VALID] != 0, K, res_cfg_f, res_cfg_i, RS, res_f, res_i)
+    n = tau.shape[0]
+    for i in range(n):
+        s = 0.0
+        b = tq[0, i]
+        if b != 0.0:
+            for j in range(n):
+                s += M[i, j] * qdd[j]
+        tq[1, i] = tau[i] + b * s
+    residual_advance(M, C, g, model_qd, tq[1], t, state_i[EI_VALID] != 0, K, res_cfg_f, res_cfg_i, RS, res_f, res_i)
     last_step = res_i[RI_LAST_STEP]
     lag = cfg_i[ECI_LAG] != 0
     if last_step >= 0 and lag:
@@ -627,7 +657,6 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
                               A_f, B_f)
     r = RS[RS_R]
     detected = detector_advance(r, dt, qdd, chain, com, mass, M, Y, Y_base, DV, det_cfg_f, det_cfg_i, det_f, det_i)
-    n = r.shape[0]
     for i in range(n):
         out_r[i] = r[i]
         out_thr[i] = DV[DV_THR_ON, i]
@@ -687,15 +716,16 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
     damped = cfg_i[ECI_DAMPED] != 0
     force = s3[S3_FORCE]
     norms = s3[S3_NORMS]
-    rank = single_contact_force(J, c, cfg_f[EC_SIGMA_MIN], damped, cfg_f[EC_DAMPING], force, basis, sigma, fit, norms)
+    restart = out_link[0] != state_i[EI_SMOOTH_LINK] or last_step == JF_START  # a new contact: no rank history
+    rank = single_contact_force(J, c, cfg_f[EC_SIGMA_MIN], damped, cfg_f[EC_DAMPING], force, basis, sigma, fit, norms,
+                                cfg_f[EC_SIGMA_REGAIN], 3 if restart else state_i[EI_RANK_PREV])
+    state_i[EI_RANK_PREV] = rank
     out_i[OI_RANK] = rank
+    state_i[EI_SMOOTH_LINK] = out_link[0]
     if cfg_i[ECI_SMOOTH]:
-        link = out_link[0]
         sdt = res_f[RF_LAST_DT] if last_step == JF_ADVANCE else 0.0
         smooth_force(force, basis, sigma, 3 if damped else rank, sdt, cfg_f[EC_TAU_R], cfg_f[EC_SMOOTH_SIGMA],
-                     cfg_f[EC_SMOOTH_MAX], cfg_f[EC_SMOOTH_NOISE], cfg_f[EC_SMOOTH_GATE],
-                     link != state_i[EI_SMOOTH_LINK] or last_step == JF_START, s3[S3_SMOOTHED])
-        state_i[EI_SMOOTH_LINK] = link
+                     cfg_f[EC_SMOOTH_MAX], cfg_f[EC_SMOOTH_NOISE], cfg_f[EC_SMOOTH_GATE], restart, s3[S3_SMOOTHED])
         force = s3[S3_SMOOTHED]
     fit_norm = norms[0]
     out_f[OF_FIT] = fit_norm
