@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -200,64 +201,68 @@ def test_onset_bound_follows_the_model_error_since_the_baseline(params: RobotPar
 def test_no_false_detection_in_free_motion_at_1_5_rad_s_with_5_percent_mass_error(params: RobotParams,
                                                                                     pose: str) -> None:
     """Every joint at 1.5 rad/s peak together, from the home pose, the table pose and 4° from the
-    wrist singularity, physics link masses ±5 % off (random signs, two patterns): never detected."""
-    for seed in (7, 8):
-        rec = em.free_motion_case(params, pose, 1.5, seed, omega_min=1.5 + (seed % 2))
+    wrist singularity (each exactly and moved by up to ±8° per joint at random), physics link
+    masses ±5 % off (random signs, two patterns): never detected, and the largest decision ratio
+    keeps a margin (a detector with the robot's lagging q̇ or without the dynamic bound reaches 3-10)."""
+    for seed, jitter in ((7, 0.0), (8, 8.0)):
+        rec = em.free_motion_case(params, pose, 1.5, seed, omega_min=1.5 + (seed % 2), jitter_deg=jitter)
         tr = em.replay(rec, params)
         f = em.free_motion_figures(rec, tr)
         print(f"\n{rec.name} ω {rec.meta['omega']:.2f} masses {rec.meta['mass_scale']}: "
               f"peak ratio abs {f['peak_ratio_absolute']:.2f} onset {f['peak_ratio_onset']:.2f}")
         assert f["peak_qd"] >= 1.45, f  # the arm really moved that fast
         assert not tr.detected.any(), f
+        assert max(f["peak_ratio_absolute"], f["peak_ratio_onset"]) < 0.97, f
 
 
 @pytest.mark.slow
 def test_3_newton_steps_on_links_4_to_7_are_detected_within_60_ms(params: RobotParams) -> None:
     """3 N steps (5 ms ramp) at random points and directions, the arm at rest and moving at 0.6
-    rad/s: every step whose torque exceeds 1.5x the onset threshold somewhere is detected within
-    60 ms, and nothing is detected between the steps."""
+    rad/s, link masses ±5 % off, from random poses around the three: every step whose torque
+    exceeds 1.5x the onset threshold somewhere is detected within 60 ms, and nothing is detected
+    between the steps."""
     onset_base = np.asarray(EstimatorConfig().detection.onset_base)
-    checked = 0
+    checked, links = 0, set()
     for pose, peak in (("home", 0.0), ("table", 0.6), ("wrist_singular", 0.0), ("home", 0.6)):
-        rec = em.step_case(params, pose, peak, seed=5)
+        rec = em.step_case(params, pose, peak, seed=5, mass_error=0.05, jitter_deg=8.0)
         tr = em.replay(rec, params)
         assert em.detected_outside_contacts(rec, tr) == 0
         for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
             if em.detectable(rec, c, onset_base):
                 checked += 1
+                links.add(c["link"])
                 assert d <= 0.060, (rec.name, c, d)
-    assert checked >= 8
+    assert checked >= 8 and len(links) >= 3
 
 
 @pytest.mark.slow
-def test_pushes_while_the_arm_moves_at_0_6_rad_s(params: RobotParams) -> None:
-    """8-25 N pushes on links 4-7 while every joint moves (0.6 rad/s peak): per-sample |F̂ - F| on
-    the observable directions, from 0.2 s after the ramp to the end of the hold. Where the contact
-    is well conditioned (σ_min ≥ 0.1 m) the issue's target holds (p95 ≤ 0.3 N, mean ≤ 0.15 N);
-    closer to a singular direction the bias of the position-controlled arm's residual (≈ 2 % of
-    M q̈ on the shoulder) divided by σ_min remains: p95 ≤ 0.7 N there."""
+def test_pushes_while_the_arm_moves_at_0_3_and_0_6_rad_s(params: RobotParams) -> None:
+    """8-25 N pushes on links 4-7 at random points and directions while every joint moves (0.3 and
+    0.6 rad/s peak, from the three poses): per-sample |F̂ - F| on the observable directions, from
+    0.2 s after the ramp to the end of the hold, meets the issue's target for every push (p95 ≤ 0.3
+    N, mean ≤ 0.15 N). Without the residual-filtered Jacobian the error of a 20 N push along a
+    weak direction is 1-2 N; with the first pass's 5 cm rank rule a direction at σ ≈ 6 cm carried
+    0.5 N of bias at 0.6 rad/s (``anycontact bench estimator --accuracy`` has all 48 pushes)."""
     rows = []
-    for pose, seed in (("home", 3), ("table", 4), ("wrist_singular", 5)):
-        rec = em.push_case(params, pose, 0.6, seed)
+    for pose, peak, seed in (("home", 0.6, 3), ("table", 0.6, 4), ("wrist_singular", 0.6, 5), ("table", 0.3, 6)):
+        rec = em.push_case(params, pose, peak, seed)
         rows += em.push_errors(rec, em.replay(rec, params), settle_s=0.2)
     for e in rows:
-        print(f"\nlink {e['link']} |F| {e['force']:.1f} N σ_min {e['sigma_min']:.3f} m: mean {e['mean']:.3f} "
-              f"p95 {e['p95']:.3f} max {e['max']:.3f} N")
+        print(f"\nlink {e['link']} |F| {e['force']:.1f} N rank {e['rank']} σ_min {e['sigma_min']:.3f} m: "
+              f"mean {e['mean']:.3f} p95 {e['p95']:.3f} max {e['max']:.3f} N")
         assert e["valid"] == 1.0, e
-        if e["sigma_min"] >= 0.1:
-            assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
-        else:
-            assert e["p95"] <= 0.7, e
-    assert sum(e["sigma_min"] >= 0.1 for e in rows) >= 4
+        assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
+    assert sum(e["rank"] == 3 and e["sigma_min"] < 0.2 for e in rows) >= 2  # weakly conditioned ones among them
 
 
 @pytest.mark.slow
 def test_per_sample_force_noise_of_static_pushes_also_near_a_joint_axis(params: RobotParams) -> None:
     """Static 8-25 N pushes, two thirds of them on links 4-5 close to a joint axis (s ≤ 0.2 along the capsule):
     per-sample p95 of |F̂ - F| on the observable directions ≤ max(0.3 N, 3 %) in the last 0.4 s of
-    a 0.7 s hold. The rule near an axis: a direction with σ < 5 cm is not observable (F̂ has no
-    component there, the estimate reports rank < 3); 5-20 cm are smoothed so that their noise
-    matches a 20 cm direction's."""
+    a 0.7 s hold, for every push. The rule near an axis: a direction with σ < 7 cm is not
+    observable (F̂ has no component there, the estimate reports rank < 3 and its σ); 7-20 cm are
+    smoothed so that their noise matches a 20 cm direction's. (With the first pass's 5 cm rule the
+    worst of these pushes reached 0.38 N; a 3 cm rule without smoothing 1.4 N.)"""
     rows = []
     near_axis, anywhere = ((0.02, 0.2), (4, 5)), ((0.05, 0.95), (4, 5, 6, 7))
     for pose, seed, (s_range, links) in (("home", 10, near_axis), ("table", 6, near_axis),
@@ -270,9 +275,10 @@ def test_per_sample_force_noise_of_static_pushes_also_near_a_joint_axis(params: 
         print(f"\nlink {e['link']} s {e['s']:.2f} |F| {e['force']:.1f} N rank {e['rank']} "
               f"σ_min {e['sigma_min']:.3f} m: p95 {e['p95']:.3f} N")
         assert e["valid"] == 1.0, e
-        assert e["p95"] <= max(0.3, 0.03 * e["force"]) + 0.05, e
-    assert sum(e["p95"] <= max(0.3, 0.03 * e["force"]) for e in rows) >= len(rows) - 1
-    assert any(e["rank"] < 3 for e in rows) and any(e["rank"] == 3 and e["sigma_min"] < 0.1 for e in rows)
+        assert e["p95"] <= max(0.3, 0.03 * e["force"]), e
+    # both rules at work: a direction dropped (rank < 3) and a rank-3 push with a smoothed direction (σ < σ_ref)
+    assert any(e["rank"] < 3 for e in rows)
+    assert any(e["rank"] == 3 and e["sigma_min"] < EstimatorConfig().force.smoothing_sigma for e in rows)
 
 
 def test_the_estimate_exposes_its_conditioning(params: RobotParams) -> None:
@@ -296,6 +302,10 @@ def test_the_estimate_exposes_its_conditioning(params: RobotParams) -> None:
     assert msg is not None
     np.testing.assert_allclose(msg.sigma, out.sigma)
     assert msg.rank == out.rank
+    # a recording from before the field: the same message without ``sigma`` still decodes (zeros)
+    old = msgspec.msgpack.encode({k: v for k, v in msgspec.to_builtins(msg).items() if k != "sigma"})
+    dec = m.Decoder(m.ContactEstimate).decode(old)
+    assert dec is not None and list(dec.sigma) == [0.0, 0.0, 0.0] and dec.rank == msg.rank
 
 
 @pytest.mark.slow
@@ -321,3 +331,39 @@ def test_no_false_detection_in_the_four_experiments_motions(params: RobotParams,
     assert touching.sum() > 500  # the experiment really had its contacts
     assert not np.any(rec.detected & ~near)
     assert np.count_nonzero(rec.detected & touching) >= 0.9 * touching.sum()
+
+
+def test_rank_hysteresis_keeps_a_direction_near_the_threshold() -> None:
+    """σ_3 between σ_min and σ_min (1 + h): observable when it was last cycle, not when it was not;
+    below σ_min never, above the regain level always (the kernel of the single-contact solve)."""
+    cfg = EstimatorConfig().force
+    lo, hi = cfg.sigma_min, cfg.sigma_min * (1.0 + cfg.sigma_hysteresis)
+    rng = np.random.default_rng(4)
+    U, _ = np.linalg.qr(rng.normal(size=(7, 3)))
+    V, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    r = rng.normal(size=7)
+    out = [np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(7), np.zeros(2)]
+    for s3, keep, rank in ((0.5 * (lo + hi), 3, 3), (0.5 * (lo + hi), 2, 2), (0.98 * lo, 3, 2), (1.02 * hi, 2, 3)):
+        J = (U @ np.diag([0.5, 0.3, s3]) @ V.T).T  # 3 x 7 with singular values 0.5, 0.3, s3
+        got = kern.single_contact_force(J, r, lo, False, cfg.damping, *out, hi, keep)
+        assert got == rank, (s3, keep, got)
+        np.testing.assert_allclose(out[2], [0.5, 0.3, s3], rtol=1e-9)
+        # F̂ has no component along an unobservable direction
+        assert abs(out[1][:, 2] @ out[0]) < 1e-9 or rank == 3
+
+
+@pytest.mark.slow
+def test_acceleration_torque_gain_removes_the_inertial_share_the_torque_samples_miss(params: RobotParams) -> None:
+    """Free motion at 1.5 rad/s, exact model, no contact: r should be 0. With β = 0 it follows
+    ≈ 2 % of the filtered M q̈ on A1/A2; the default β takes more than a third of that away (rms
+    0.08 -> 0.035 Nm measured), and a wrong sign makes it worse."""
+    rec = em.free_motion_case(params, "table", 1.5, 1, mass_error=0.0)
+
+    def rms(cfg: EstimatorConfig) -> float:
+        return float(np.sqrt(np.mean(em.replay(rec, params, cfg).r[20:, :2] ** 2)))
+
+    beta = np.asarray(EstimatorConfig().acceleration_torque_gain)
+    without, default = rms(EstimatorConfig(acceleration_torque_gain=(0.0,))), rms(EstimatorConfig())
+    wrong = rms(EstimatorConfig(acceleration_torque_gain=tuple(-beta)))
+    print(f"\nrms r A1/A2: β = 0 {without:.4f}, default {default:.4f}, -β {wrong:.4f} Nm")
+    assert default < 0.65 * without < wrong

@@ -14,7 +14,8 @@ Cases (generated from a seed, not read from files), one family per item of the i
 * :func:`free_motion_case` — no contact; a (1 − cos) profile on every joint together up to a peak
   velocity (each joint moving away from its nearer limit, the frequency raised until the travel
   fits within ±(limit − 10°)), link masses of the physics ±5 % off the model (random signs);
-* :func:`step_case` — 3 N steps (5 ms ramp) on links 4-7 at rest or while moving, for the delay;
+* :func:`step_case` — 3 N steps (5 ms ramp) on links 4-7 at rest or while moving, for the delay
+  (in the table with link masses ±5 % off, as the free motions);
 * :func:`push_case` — 8-25 N pushes on links 4-7 while the arm moves (or at rest), random world
   directions and points on the link's capsules (``s`` along the capsule, also close to a joint
   axis), each accepted only if :func:`anycontact.hal.sim.human.check_contact` passes at the pose
@@ -44,6 +45,7 @@ from anycontact.common.robot_params import RobotParams
 
 PERIOD = 0.005
 PERCEPTION_EVERY = 6  # cycles between contact-point reports (30 Hz)
+NEAR_AXIS_S = 0.2  # static pushes at s <= this along the capsule count as "near a joint axis" in the table
 QD_CUTOFF_HZ = 40.0  # the robot service's q̇ low-pass (the sim profile's setting)
 LIMIT_MARGIN = np.radians(10.0)  # [rad] motions stay this far inside the joint limits
 #: the three start poses of the free-motion item [deg]: the home pose, the estimator table's pose,
@@ -60,9 +62,16 @@ POSES_DEG = {
 LEGACY = EstimatorConfig(
     velocity="input",
     detection=DetectionConfig(model_error="gravity", onset_model_bound=False, acceleration_uncertainty=0.0,
-                              baseline_time_s=1.0, track_ratio=1.0),
+                              baseline_time_s=1.0, track_ratio=1.0, release_on_base=False),
     force=ForceConfig(sigma_min=0.03, lag_compensation=False, smoothing_sigma=0.0),
 )
+
+#: the first pass at issue 20 (before the rank hysteresis, the 7 cm rank rule, the acceleration
+#: torque gain and the onset latch's release on the base only): the middle column of the table
+FIRST_PASS = EstimatorConfig(acceleration_torque_gain=(0.0,), detection=DetectionConfig(release_on_base=False),
+                             force=ForceConfig(sigma_min=0.05, sigma_hysteresis=0.0))
+#: the table's columns
+CONFIGS = {"before": LEGACY, "first_pass": FIRST_PASS, "after": None}
 
 Motion = Callable[[float], np.ndarray]
 
@@ -265,17 +274,30 @@ def replay(rec: Recording, params: RobotParams, config: EstimatorConfig | None =
 
 # ----------------------------------------------------------------------------------- cases
 
+def start_pose(pose: str, rng: np.random.Generator, jitter_deg: float = 0.0) -> np.ndarray:
+    """``POSES_DEG[pose]`` [rad], each joint moved by a uniform ±``jitter_deg`` (a random pose around
+    it; A6 of ``wrist_singular`` stays, so the wrist stays 4° from its singularity)."""
+    q0 = np.radians(POSES_DEG[pose])
+    if jitter_deg > 0.0:
+        d = np.radians(rng.uniform(-jitter_deg, jitter_deg, q0.shape[0]))
+        if pose == "wrist_singular":
+            d[5] = 0.0
+        q0 = q0 + d
+    return q0
+
+
 def mass_pattern(rng: np.random.Generator, error: float = 0.05) -> tuple[float, ...]:
     """Physics link masses = model × (1 ± ``error``), random signs."""
     return tuple(float(x) for x in 1.0 + error * rng.choice([-1.0, 1.0], 7))
 
 
 def free_motion_case(params: RobotParams, pose: str, peak: float, seed: int, omega_min: float = 1.5,
-                     mass_error: float = 0.05) -> Recording:
-    """Free motion from ``POSES_DEG[pose]``: 0.3 s at rest, one period of the cosine profile, 0.3 s
-    at rest; link masses ±``mass_error`` off (signs from ``seed``)."""
+                     mass_error: float = 0.05, jitter_deg: float = 0.0) -> Recording:
+    """Free motion from ``POSES_DEG[pose]`` (± ``jitter_deg`` per joint, :func:`start_pose`): 0.3 s
+    at rest, one period of the cosine profile, 0.3 s at rest; link masses ±``mass_error`` off
+    (signs from ``seed``)."""
     rng = np.random.default_rng([seed, 20, list(POSES_DEG).index(pose)])
-    q0 = np.radians(POSES_DEG[pose])
+    q0 = start_pose(pose, rng, jitter_deg)
     mot = cosine_motion(params, q0, peak, omega_min, rng)
     lead = 0.3
     rec = record(params, f"free_{pose}_{peak:g}_{seed}", lead + 2.0 * np.pi / mot.omega + 0.3, q0=q0,
@@ -288,11 +310,12 @@ def free_motion_case(params: RobotParams, pose: str, peak: float, seed: int, ome
 def push_case(params: RobotParams, pose: str, peak: float, seed: int, n_pushes: int = 4,
               forces: tuple[float, float] = (8.0, 25.0), s_range: tuple[float, float] = (0.05, 0.95),
               ramp_s: float = 0.05, hold_s: float = 0.6, gap_s: float = 0.15, omega_min: float = 1.5,
-              links: tuple[int, ...] = (4, 5, 6, 7)) -> Recording:
+              links: tuple[int, ...] = (4, 5, 6, 7), mass_error: float = 0.0, jitter_deg: float = 0.0) -> Recording:
     """``n_pushes`` pushes one after the other while the arm moves at ``peak`` [rad/s] (0: held at
-    the pose by the KRC in monitor mode); each push's geometry checked at the pose it starts in."""
+    the pose by the KRC in monitor mode); each push's geometry checked at the pose it starts in.
+    ``mass_error``: physics link masses ± that share off the model; ``jitter_deg``: :func:`start_pose`."""
     rng = np.random.default_rng([seed, 30, list(POSES_DEG).index(pose), round(1000 * peak)])
-    q0 = np.radians(POSES_DEG[pose])
+    q0 = start_pose(pose, rng, jitter_deg)
     lead = 0.3
     mot = cosine_motion(params, q0, peak, omega_min, rng) if peak > 0.0 else None
     pushes, t = [], lead + 0.2
@@ -302,16 +325,17 @@ def push_case(params: RobotParams, pose: str, peak: float, seed: int, n_pushes: 
                                   ramp_s=ramp_s, hold_s=hold_s))
         t += ramp_s + hold_s + 0.05 + gap_s
     rec = record(params, f"push_{pose}_{peak:g}_{seed}", t + 0.1, q0=q0,
-                 motion=(lambda tt: mot(tt - lead)) if mot is not None else None, pushes=pushes, seed=seed)
+                 motion=(lambda tt: mot(tt - lead)) if mot is not None else None, pushes=pushes, seed=seed,
+                 mass_scale=mass_pattern(rng, mass_error) if mass_error else None)
     rec.meta.update(pose=pose, peak=peak, omega=None if mot is None else mot.omega)
     return rec
 
 
 def step_case(params: RobotParams, pose: str, peak: float, seed: int, n_steps: int = 4,
-              force: float = 3.0) -> Recording:
+              force: float = 3.0, mass_error: float = 0.0, jitter_deg: float = 0.0) -> Recording:
     """3 N steps (5 ms ramp, 0.3 s hold, 0.25 s apart) on links 4-7, at rest or while moving."""
     return push_case(params, pose, peak, seed, n_pushes=n_steps, forces=(force, force), ramp_s=0.005, hold_s=0.3,
-                     gap_s=0.25)
+                     gap_s=0.25, mass_error=mass_error, jitter_deg=jitter_deg)
 
 
 # ----------------------------------------------------------------------------------- figures
@@ -384,8 +408,8 @@ def quadratic_velocity(rec: Recording) -> np.ndarray:
 #: what each item of the issue requires (the table's verdicts)
 TARGETS = {
     "free_motion": "no detected cycle (1.5 rad/s peak on every joint, 3 poses, link masses ±5 %)",
-    "step_delay": "3 N step on links 4-7: detected within 60 ms (every step whose torque exceeds 1.5x the onset "
-                  "threshold)",
+    "step_delay": "3 N step on links 4-7 (link masses ±5 %): detected within 60 ms (every step whose torque exceeds "
+                  "1.5x the onset threshold)",
     "dynamic": "8-25 N pushes, arm at up to 0.6 rad/s: per-sample |F̂-F| on the observable directions p95 <= 0.3 N, "
                "mean <= 0.15 N",
     "static": "8-25 N pushes at rest, also near a joint axis: per-sample p95 <= max(0.3 N, 3 %)",
@@ -399,10 +423,11 @@ def _cases(params: RobotParams, quick: bool) -> dict[str, list[Recording]]:
     for pose in poses:
         out["free_exact"].append(free_motion_case(params, pose, 1.5, 1, mass_error=0.0))
         for seed in seeds:
-            for peak, omega_min in ((1.0, 1.5), (1.5, 1.5), (1.5, 2.5)) if not quick else ((1.5, 1.5),):
+            for peak, omega_min in ((0.5, 1.5), (0.75, 1.5), (1.0, 1.5), (1.5, 1.5), (1.5, 2.5)) if not quick \
+                    else ((1.5, 1.5),):
                 out["free"].append(free_motion_case(params, pose, peak, seed, omega_min=omega_min))
             for peak in (0.0, 0.6):
-                out["step"].append(step_case(params, pose, peak, seed))
+                out["step"].append(step_case(params, pose, peak, seed, mass_error=0.05))
             for peak in (0.3, 0.6):
                 out["dynamic"].append(push_case(params, pose, peak, seed))
             out["static"].append(push_case(params, pose, 0.0, seed, ramp_s=0.01, hold_s=0.7))
@@ -416,99 +441,182 @@ def detectable(rec: Recording, contact: dict, onset_base: np.ndarray, factor: fl
     return bool(np.any(np.abs(rec.tau_ext[k]) > factor * onset_base))
 
 
+def _push_summary(rows: list[dict], static: bool) -> dict:
+    """Pass count against the issue's target (static: p95 <= max(0.3 N, 3 %); moving: p95 <= 0.3 N
+    and mean <= 0.15 N), worst and typical figures, and how many of the pushes had rank < 3."""
+    if not rows:
+        return {"pushes": 0, "passed": 0, "max_mean": None, "max_p95": None, "median_p95": None, "rank_below_3": 0}
+    ok = [e["p95"] <= max(0.3, 0.03 * e["force"]) if static else e["p95"] <= 0.3 and e["mean"] <= 0.15 for e in rows]
+    return {"pushes": len(rows), "passed": sum(ok), "max_mean": max(e["mean"] for e in rows),
+            "max_p95": max(e["p95"] for e in rows), "median_p95": float(np.median([e["p95"] for e in rows])),
+            "rank_below_3": sum(e["rank"] < 3 for e in rows)}
+
+
 def evaluate(params: RobotParams, cases: dict[str, list[Recording]], config: EstimatorConfig | None) -> dict:
     """The issue's figures for one estimator configuration on the recorded cases."""
     onset_base = np.asarray((config or EstimatorConfig()).detection.onset_base, dtype=float)
     free = [free_motion_figures(r, replay(r, params, config)) for r in cases["free"]]
-    delays, missed, spurious = [], 0, 0
+    delays, missed, spurious, link_delays = [], 0, 0, []
     for rec in cases["step"]:
         tr = replay(rec, params, config)
         spurious += detected_outside_contacts(rec, tr)
         for c, d in zip(rec.contacts, step_delays(rec, tr), strict=True):
             if detectable(rec, c, onset_base):
                 delays.append(d)
+                link_delays.append((int(c["link"]), d))
                 missed += not np.isfinite(d)
     dyn = [dict(e, peak=r.meta["peak"], case=r.name) for r in cases["dynamic"]
            for e in push_errors(r, replay(r, params, config), settle_s=0.2)]
     st = [dict(e, case=r.name) for r in cases["static"]
           for e in push_errors(r, replay(r, params, config), settle_s=0.3)]
     finite = [d for d in delays if np.isfinite(d)]
+    per_peak: dict[str, dict] = {}
+    for f, rec in zip(free, cases["free"], strict=True):
+        d = per_peak.setdefault(f"{rec.meta['peak']:g}", {"cases": 0, "cases_with_detection": 0,
+                                                            "max_detected_fraction": 0.0, "peak_ratio": 0.0})
+        d["cases"] += 1
+        d["cases_with_detection"] += int(f["detected_fraction"] > 0)
+        d["max_detected_fraction"] = max(d["max_detected_fraction"], f["detected_fraction"])
+        d["peak_ratio"] = max(d["peak_ratio"], f["peak_ratio_absolute"], f["peak_ratio_onset"])
+    by_link: dict[str, list[float]] = {}
+    for link, d in link_delays:
+        by_link.setdefault(str(link), []).append(d)
+    per_link = {k: {"steps": len(v), "missed": sum(not np.isfinite(x) for x in v),
+                    "max_s": max((x for x in v if np.isfinite(x)), default=None)} for k, v in sorted(by_link.items())}
+    dyn_by_peak = {f"{pk:g}": _push_summary([e for e in dyn if e["peak"] == pk], False)
+                   for pk in sorted({e["peak"] for e in dyn})}
     return {
         "free_motion": {"cases": len(free), "cases_with_detection": sum(f["detected_fraction"] > 0 for f in free),
                         "max_detected_fraction": max(f["detected_fraction"] for f in free),
                         "peak_ratio": max(max(f["peak_ratio_absolute"], f["peak_ratio_onset"]) for f in free),
-                        "per_case": free},
+                        "per_peak": per_peak, "per_case": free},
         "step_delay": {"steps": len(delays), "missed": missed, "max_s": max(finite) if finite else None,
                        "median_s": float(np.median(finite)) if finite else None,
-                       "detected_outside_pushes": spurious},
+                       "detected_outside_pushes": spurious, "per_link": per_link},
         "dynamic": {"pushes": len(dyn), "passed": sum(e["p95"] <= 0.3 and e["mean"] <= 0.15 for e in dyn),
                     "max_mean": max(e["mean"] for e in dyn), "max_p95": max(e["p95"] for e in dyn),
-                    "median_p95": float(np.median([e["p95"] for e in dyn])), "per_push": dyn},
+                    "median_p95": float(np.median([e["p95"] for e in dyn])), "per_peak": dyn_by_peak,
+                    "per_push": dyn},
         "static": {"pushes": len(st), "passed": sum(e["p95"] <= max(0.3, 0.03 * e["force"]) for e in st),
                    "max_p95": max(e["p95"] for e in st), "median_p95": float(np.median([e["p95"] for e in st])),
-                   "per_push": st},
+                   "near_axis": _push_summary([e for e in st if e["s"] <= NEAR_AXIS_S], True),
+                   "elsewhere": _push_summary([e for e in st if e["s"] > NEAR_AXIS_S], True), "per_push": st},
     }
+
+
+def lag_matched(rec: Recording) -> Recording:
+    """The run as a lag-matched residual sees it: q̇ = the plain difference (q_k − q_{k−1})/T, which
+    is exact at the interval's midpoint, with q and τ_J also at the midpoints (the means of their
+    two samples): everything 2.5 ms late, but of the same instant."""
+    q, tau = rec.q.copy(), rec.tau_J.copy()
+    q[1:] = 0.5 * (rec.q[1:] + rec.q[:-1])
+    tau[1:] = 0.5 * (rec.tau_J[1:] + rec.tau_J[:-1])
+    qd = np.zeros_like(q)
+    qd[1:] = np.diff(rec.q, axis=0) / PERIOD
+    return Recording(**{**rec.__dict__, "q": q, "qd_robot": qd, "tau_J": tau})
 
 
 def velocity_figures(params: RobotParams, free: list[Recording]) -> dict:
     """q̇ candidates for the residual on free-motion runs with the exact model (r should stay 0):
-    rms error against the true q̇, the lag, and the largest |r_i| / onset_base_i the detector
-    would have to tolerate (the residual fed with each candidate)."""
+    rms error against the true q̇ (at its own instant), the lag, the rms of r on A1/A2 (its noise
+    and bias) [Nm] and the largest |r_i| / onset_base_i the detector would have to tolerate (the
+    residual fed with each candidate; "quadratic" is the estimator's own, also with its
+    acceleration torque gain β as the last row)."""
     onset_base = np.asarray(DetectionConfig().onset_base, dtype=float)
     alpha = VelocityFilter(PERIOD, QD_CUTOFF_HZ).alpha
+    plain = EstimatorConfig(velocity="input")
     lags = {"lowpass_40hz": (1.0 - alpha) / alpha * PERIOD + PERIOD / 2, "difference": PERIOD / 2,
-            "quadratic": 0.0, "true": 0.0}
+            "lag_matched": PERIOD / 2, "quadratic": 0.0, "quadratic_beta": 0.0, "true": 0.0}
+    cands = (("lowpass_40hz", lambda r: (r, plain)),
+             ("difference", lambda r: (with_robot_velocity(r, differenced_velocity(r, 0.0)), plain)),
+             ("lag_matched", lambda r: (lag_matched(r), plain)),
+             ("quadratic", lambda r: (r, EstimatorConfig(acceleration_torque_gain=(0.0,)))),
+             ("quadratic_beta", lambda r: (r, None)),
+             ("true", lambda r: (with_robot_velocity(r, r.qd_true), plain)))
     out = {}
-    for name, make in (("lowpass_40hz", lambda r: r.qd_robot), ("difference", lambda r: differenced_velocity(r, 0.0)),
-                       ("quadratic", quadratic_velocity), ("true", lambda r: r.qd_true)):
-        err, peak = [], []
+    for name, make in cands:
+        err, peak, rms = [], [], []
         for r in free:
-            qd = make(r)
-            err.append(float(np.sqrt(np.mean((qd[3:] - r.qd_true[3:]) ** 2))))
-            tr = replay(with_robot_velocity(r, qd), params, EstimatorConfig(velocity="input"))
+            r2, cfg = make(r)
+            qd = r2.qd_robot if cfg is plain else quadratic_velocity(r)
+            ref = r.qd_true
+            if name == "lag_matched":  # its q̇ belongs to the interval's midpoint
+                ref = np.vstack([ref[:1], 0.5 * (ref[1:] + ref[:-1])])
+            err.append(float(np.sqrt(np.mean((qd[3:] - ref[3:]) ** 2))))
+            tr = replay(r2, params, cfg)
             peak.append(float(np.max(np.abs(tr.r) / onset_base)))
-        out[name] = {"rms_error_rad_s": float(np.mean(err)), "lag_s": lags[name], "peak_r_over_onset_base": max(peak)}
+            rms.append(float(np.sqrt(np.mean(tr.r[20:, :2] ** 2))))
+        out[name] = {"rms_error_rad_s": float(np.mean(err)), "lag_s": lags[name], "r_rms_a1_a2_nm": float(np.mean(rms)),
+                     "peak_r_over_onset_base": max(peak)}
     return out
 
 
 def accuracy_table(params: RobotParams, quick: bool = False) -> dict:
-    """Record the cases once, evaluate the estimator before issue 20 (:data:`LEGACY`) and now."""
+    """Record the cases once, evaluate the estimator before issue 20 (:data:`LEGACY`), after its
+    first pass (:data:`FIRST_PASS`) and now (:data:`CONFIGS`)."""
     cases = _cases(params, quick)
-    return {"targets": TARGETS, "before": evaluate(params, cases, LEGACY), "after": evaluate(params, cases, None),
+    return {"targets": TARGETS, **{k: evaluate(params, cases, c) for k, c in CONFIGS.items()},
             "velocity": velocity_figures(params, cases["free_exact"]),
             "cases": {k: [r.name for r in v] for k, v in cases.items()}}
 
 
 def format_table(report: dict) -> str:
-    """The before/after table as text."""
-    b, a = report["before"], report["after"]
+    """The before / first pass / after table as text (one row per figure, one column per configuration)."""
+    cols = [k for k in CONFIGS if k in report]
+    heads = {"before": "before issue 20", "first_pass": "first pass", "after": "after"}
 
     def ms(x):
         return "never" if x is None else f"{1000 * x:.0f} ms"
 
-    rows = [
-        ("free motion: cases with a false detection", lambda d: f"{d['free_motion']['cases_with_detection']}"
-         f"/{d['free_motion']['cases']} (worst {100 * d['free_motion']['max_detected_fraction']:.1f} % of cycles)"),
-        ("free motion: peak decision ratio (< 1)", lambda d: f"{d['free_motion']['peak_ratio']:.2f}"),
-        ("3 N steps: missed / max delay / median", lambda d: f"{d['step_delay']['missed']}/{d['step_delay']['steps']}"
-         f" / {ms(d['step_delay']['max_s'])} / {ms(d['step_delay']['median_s'])}"),
-        ("3 N steps: cycles detected without a push", lambda d: f"{d['step_delay']['detected_outside_pushes']}"),
-        ("moving pushes: passed (p95<=0.3, mean<=0.15)",
-         lambda d: f"{d['dynamic']['passed']}/{d['dynamic']['pushes']}"),
-        ("moving pushes: worst mean / worst p95 / median p95", lambda d: f"{d['dynamic']['max_mean']:.2f} / "
-         f"{d['dynamic']['max_p95']:.2f} / {d['dynamic']['median_p95']:.2f} N"),
-        ("static pushes: passed (p95<=max(0.3, 3%))", lambda d: f"{d['static']['passed']}/{d['static']['pushes']}"),
-        ("static pushes: worst p95 / median p95", lambda d: f"{d['static']['max_p95']:.2f} / "
-         f"{d['static']['median_p95']:.2f} N"),
-    ]
+    rows = []
+    for pk in report[cols[0]]["free_motion"]["per_peak"]:
+        rows.append((f"free motion {pk} rad/s: cases detected / worst share / peak ratio",
+                     lambda d, pk=pk: f"{d['free_motion']['per_peak'][pk]['cases_with_detection']}"
+                     f"/{d['free_motion']['per_peak'][pk]['cases']} / "
+                     f"{100 * d['free_motion']['per_peak'][pk]['max_detected_fraction']:.1f} % / "
+                     f"{d['free_motion']['per_peak'][pk]['peak_ratio']:.2f}"))
+    rows.append(("3 N steps: missed / max delay / median", lambda d: f"{d['step_delay']['missed']}"
+                 f"/{d['step_delay']['steps']} / {ms(d['step_delay']['max_s'])} / {ms(d['step_delay']['median_s'])}"))
+    for link in report[cols[0]]["step_delay"]["per_link"]:
+        rows.append((f"3 N steps on link {link}: missed / max delay", lambda d, link=link: _link_cell(d, link)))
+    rows.append(("3 N steps: cycles detected without a push",
+                 lambda d: f"{d['step_delay']['detected_outside_pushes']}"))
+    for pk in report[cols[0]]["dynamic"]["per_peak"]:
+        rows.append((f"pushes at {pk} rad/s: passed / worst mean / worst p95 / median p95",
+                     lambda d, pk=pk: _push_cell(d["dynamic"]["per_peak"][pk], True)))
+    for part, label in (("near_axis", f"near an axis (s <= {NEAR_AXIS_S:g})"), ("elsewhere", "elsewhere")):
+        rows.append((f"static pushes {label}: passed / worst p95 / median p95",
+                     lambda d, part=part: _push_cell(d["static"][part], False)))
+    rows.append(("pushes at rank < 3: moving / static", _rank_cell))
     w = max(len(r[0]) for r in rows)
-    lines = [f"{'':{w}}  {'before (issue 20)':>30}  {'after':>30}"]
-    lines += [f"{name:{w}}  {f(b):>30}  {f(a):>30}" for name, f in rows]
+    cw = max(30, *(len(f(report[c])) for _, f in rows for c in cols))
+    lines = [f"{'':{w}}" + "".join(f"  {heads[c]:>{cw}}" for c in cols)]
+    lines += [f"{name:{w}}" + "".join(f"  {f(report[c]):>{cw}}" for c in cols) for name, f in rows]
     v = report["velocity"]
     lines.append("")
     lines.append("q̇ for the residual, free motion at 1.5 rad/s with the exact model: rms error vs the true q̇, lag, "
-                 "peak |r_i| / onset_base_i")
-    for k in ("lowpass_40hz", "difference", "quadratic", "true"):
-        lines.append(f"  {k:<14} {v[k]['rms_error_rad_s']:.4f} rad/s  {1000 * v[k]['lag_s']:4.1f} ms  "
-                     f"{v[k]['peak_r_over_onset_base']:.2f}")
+                 "rms r on A1/A2, peak |r_i| / onset_base_i")
+    for k in v:
+        lines.append(f"  {k:<15} {v[k]['rms_error_rad_s']:.4f} rad/s  {1000 * v[k]['lag_s']:4.1f} ms  "
+                     f"{v[k]['r_rms_a1_a2_nm']:.3f} Nm  {v[k]['peak_r_over_onset_base']:.2f}")
     return "\n".join(lines)
+
+
+def _link_cell(d: dict, link: str) -> str:
+    x = d["step_delay"]["per_link"][link]
+    return f"{x['missed']}/{x['steps']} / " + ("never" if x["max_s"] is None else f"{1000 * x['max_s']:.0f} ms")
+
+
+def _rank_cell(d: dict) -> str:
+    moving = sum(v["rank_below_3"] for v in d["dynamic"]["per_peak"].values())
+    static = d["static"]["near_axis"]["rank_below_3"] + d["static"]["elsewhere"]["rank_below_3"]
+    return f"{moving}/{d['dynamic']['pushes']} / {static}/{d['static']['pushes']}"
+
+
+def _push_cell(d: dict, moving: bool) -> str:
+    if not d["pushes"]:
+        return "-"
+    head = f"{d['passed']}/{d['pushes']}"
+    if moving:
+        return f"{head} / {d['max_mean']:.2f} / {d['max_p95']:.2f} / {d['median_p95']:.2f} N"
+    return f"{head} / {d['max_p95']:.2f} / {d['median_p95']:.2f} N"
