@@ -17,11 +17,12 @@ compare across machines. Targets (issue 12, on the project's 2-core host): p50 �
 p99 ≤ 100 µs for the service path. Writes ``.bench/estimator.json`` (or ``--out``).
 
 ``--accuracy`` instead measures what the estimator gets right in motion (issue 20) on generated
-emulator cases, before (the algorithm as it was) and after, and prints the table
-(:mod:`anycontact.evaluation.estimator_motion`): false detections in free motion at 1-1.5 rad/s
-with ±5 % link masses, the delay of 3 N steps, per-sample |F̂ − F| of pushes while the arm moves
-and at rest, and the q̇ candidates for the residual. Writes ``.bench/estimator_accuracy.json``
-(``--quick``: one seed, a third of the cases).
+emulator cases, before issue 20 (the algorithm as it was), after its first pass and now, and
+prints the table (:mod:`anycontact.evaluation.estimator_motion`): false detections in free motion
+per peak speed 0.5-1.5 rad/s with ±5 % link masses, the delay of 3 N steps per link 4-7 (±5 %
+masses), per-sample |F̂ − F| of pushes while the arm moves (0.3 and 0.6 rad/s) and at rest (near a
+joint axis and elsewhere), and the q̇ candidates for the residual (delay, error, what they leave in
+r). Writes ``.bench/estimator_accuracy.json`` (``--quick``: one seed, a fraction of the cases).
 """
 
 from __future__ import annotations
