@@ -45,3 +45,18 @@ def test_viewer_table():
     for raw in ({"port": 70000}, {"image_hz": 0}, {"host": 1}):
         with pytest.raises(ConfigError):
             convert_config(ViewerConfig, raw, "v")
+
+
+def test_an_existing_file_is_never_overwritten_and_stop_still_reports(tmp_path):
+    """Starting on an existing recording fails with the path named; stop() after that failed start
+    reports (it used to raise AttributeError and hide the cause); the old file is untouched."""
+    from anycontact.services.recorder.service import RecorderService
+
+    path = tmp_path / "recording.mcap"
+    path.write_bytes(b"an earlier run")
+    svc = RecorderService(None, "rec-exists", path, publish_status=False)
+    with pytest.raises(FileExistsError, match="never overwritten"):
+        svc.start()
+    report = svc.stop(1.0)
+    assert report["written"] == 0 and report["file"] == ""
+    assert path.read_bytes() == b"an earlier run"

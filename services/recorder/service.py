@@ -158,6 +158,10 @@ class RecorderService:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._mono0 = time.monotonic_ns()
         self.wall_offset_ns = time.time_ns() - self._mono0
+        # CPU / wall marks of start() and of the open file; set here too, so that stop() after a
+        # failed start (an existing file, a full disk) reports instead of masking the cause
+        self._cpu0 = self._cpu_open = time.process_time()
+        self._wall0 = self._wall_open = time.monotonic()
         self._options = dict(compression=compression, flush_interval_s=flush_interval_s, streams=streams,
                              run_info=run_info or {}, derived=derived, scene_hz=scene_hz, tf_hz=tf_hz,
                              points_hz=points_hz, points_stride=points_stride, robot_params=robot_params)
@@ -185,6 +189,9 @@ class RecorderService:
         from anycontact.common.recording.streams import AnycontactStreams
 
         o = self._options
+        if self.path.exists():  # the writer opens with O_EXCL: a recording is never overwritten
+            raise FileExistsError(f"recorder: {self.path} exists; a recording is never overwritten "
+                                  "(choose another path, or move that file away)")
         writer = McapLogWriter(self.path, compression=o["compression"], flush_interval_s=o["flush_interval_s"])
         writer.add_metadata(
             "run",
