@@ -53,6 +53,22 @@ def test_compiled_rigid_body_terms_equal_pinocchio(params):
         np.testing.assert_allclose(phys.mass_matrix(q) @ x, b, atol=1e-9)
 
 
+def test_coriolis_transpose_qd_equals_pinocchio(params):
+    """The measurement's O(n) Cᵀ q̇ (∂T/∂q) is Pinocchio's Christoffel-consistent C transposed times q̇."""
+    chain, nom, n = rb.chain_constants(params, params), LwrModel(params), params.n
+    R, o, w, c = np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    Iw, work, out = np.zeros((n, 3, 3)), np.zeros((n + 1, 16)), np.zeros(n)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q, qd = rng.uniform(-2.0, 2.0, n), rng.normal(0.0, 1.0, n)
+        rb.forward_kinematics(chain, q, R, o, w, c)
+        rb.world_inertias(chain, R, Iw)
+        rb.coriolis_transpose_qd(chain, rb.C_MASS_NOM, o, w, c, Iw, qd, out, work)
+        want = pin.computeCoriolisMatrix(nom.model, nom.data, q, qd).T @ qd
+        assert np.abs(want).max() > 0.1
+        np.testing.assert_allclose(out, want, atol=1e-12)
+
+
 @pytest.mark.parametrize("brake", [False, True])
 def test_one_physics_step_equals_mj_step(params, brake):
     """Random states (sliding and sticking rotors, pushed links): the compiled step = mj_step to round-off."""

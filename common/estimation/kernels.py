@@ -34,15 +34,36 @@ def residual_step(M: np.ndarray, C: np.ndarray, g: np.ndarray, qd: np.ndarray, t
     τ̂ = (p − p_prev)/Δt − (ν + ν_prev)/2 − τ̄, r ← a r + (1 − a) τ̂ (exponential, a = e^{−KΔt}) or
     r ← (r + KΔt τ̂)/(1 + KΔt) (backward Euler). ``*_prev`` hold the previous sample's values on
     entry and this sample's on return (the next interval starts here)."""
+    coriolis_transpose_qd(C, qd, nu)  # ν's row holds Cᵀ q̇ until residual_step_ct makes it ν
+    residual_step_ct(M, nu, g, qd, tau, dt, K, discretisation, quadrature, advance, p, p_prev, nu, nu_prev, tau_now,
+                     tau_prev, tau_hat, r)
+
+
+@nb.njit(**JIT)
+def coriolis_transpose_qd(C: np.ndarray, qd: np.ndarray, out: np.ndarray) -> None:
+    """out = Cᵀ q̇."""
+    n = qd.shape[0]
+    for i in range(n):
+        sn = 0.0
+        for j in range(n):
+            sn += C[j, i] * qd[j]
+        out[i] = sn
+
+
+@nb.njit(**JIT)
+def residual_step_ct(M: np.ndarray, ctqd: np.ndarray, g: np.ndarray, qd: np.ndarray, tau: np.ndarray, dt: float,
+                     K: np.ndarray, discretisation: int, quadrature: int, advance: bool, p: np.ndarray,
+                     p_prev: np.ndarray, nu: np.ndarray, nu_prev: np.ndarray, tau_now: np.ndarray,
+                     tau_prev: np.ndarray, tau_hat: np.ndarray, r: np.ndarray) -> None:
+    """:func:`residual_step` with Cᵀ q̇ given (``ctqd``, may be ``nu`` itself): for a caller that
+    computes it without the Coriolis matrix (the emulator's KRC, in O(n))."""
     n = qd.shape[0]
     for i in range(n):
         sp = 0.0
-        sn = 0.0
         for j in range(n):
             sp += M[i, j] * qd[j]
-            sn += C[j, i] * qd[j]  # (Cᵀ q̇)_i
         p[i] = sp
-        nu[i] = sn - g[i]
+        nu[i] = ctqd[i] - g[i]
         tau_now[i] = tau[i]
     for i in range(n if advance else 0):
         th = (p[i] - p_prev[i]) / dt - 0.5 * (nu[i] + nu_prev[i])
@@ -436,6 +457,15 @@ def velocity_advance(q: np.ndarray, periods: int, period_s: float, max_gap: int,
 def residual_advance(M: np.ndarray, C: np.ndarray, g: np.ndarray, qd: np.ndarray, tau: np.ndarray, t: float,
                      velocity_valid: bool, K: np.ndarray, cfg_f: np.ndarray, cfg_i: np.ndarray, S: np.ndarray,
                      state_f: np.ndarray, state_i: np.ndarray) -> None:
+    """:func:`residual_advance_ct` with Cᵀ q̇ from the Coriolis matrix ``C``."""
+    coriolis_transpose_qd(C, qd, S[RS_NU])  # ν's row holds Cᵀ q̇ until residual_step_ct makes it ν
+    residual_advance_ct(M, S[RS_NU], g, qd, tau, t, velocity_valid, K, cfg_f, cfg_i, S, state_f, state_i)
+
+
+@nb.njit(**JIT)
+def residual_advance_ct(M: np.ndarray, ctqd: np.ndarray, g: np.ndarray, qd: np.ndarray, tau: np.ndarray, t: float,
+                        velocity_valid: bool, K: np.ndarray, cfg_f: np.ndarray, cfg_i: np.ndarray, S: np.ndarray,
+                        state_f: np.ndarray, state_i: np.ndarray) -> None:
     """One sample of :meth:`~anycontact.common.estimation.residual.MomentumResidual.update`: the
     start (p(0), r = 0 or the static balance), a gap or restarting velocity (hold, re-anchor) or one
     interval of :func:`residual_step`; ``state_i[RI_LAST_STEP]`` says which (JF_*, -1 not started)."""
@@ -446,8 +476,8 @@ def residual_advance(M: np.ndarray, C: np.ndarray, g: np.ndarray, qd: np.ndarray
         return
     dt = t - state_f[RF_T_PREV]
     advance = initialised and velocity_valid and 0.0 < dt <= cfg_f[0]
-    residual_step(M, C, g, qd, tau, dt if advance else 1.0, K, cfg_i[0], cfg_i[1], advance, S[RS_P], S[RS_P_PREV],
-                  S[RS_NU], S[RS_NU_PREV], S[RS_TAU], S[RS_TAU_PREV], S[RS_TAU_HAT], S[RS_R])
+    residual_step_ct(M, ctqd, g, qd, tau, dt if advance else 1.0, K, cfg_i[0], cfg_i[1], advance, S[RS_P],
+                     S[RS_P_PREV], S[RS_NU], S[RS_NU_PREV], S[RS_TAU], S[RS_TAU_PREV], S[RS_TAU_HAT], S[RS_R])
     n = qd.shape[0]
     if not initialised:
         vmax = 0.0

@@ -172,6 +172,13 @@ class MomentumResidual:
         si[kern.RI_INIT] = si[kern.RI_SAMPLES] = 0
         si[kern.RI_LAST_STEP] = -1
 
+    def kernel_arrays(self) -> tuple:
+        """(K, cfg_f, cfg_i, S, state_f, state_i): the arrays that
+        :func:`~anycontact.common.estimation.kernels.residual_advance_ct` advances, for a caller that
+        runs the update inside its own compiled code (the emulator's KRC measurement). They live as
+        long as this residual and are updated in place."""
+        return self.K, self._cfg_f, self._cfg_i, self._S, self._state_f, self._state_i
+
     def update(self, t: float, qd: np.ndarray, tau: np.ndarray, velocity_valid: bool = True) -> np.ndarray:
         """Advance to sample time ``t`` [s] with q̇ [rad/s] and τ [Nm]; returns r [Nm] (view).
 

@@ -12,8 +12,10 @@
   :class:`anycontact.common.estimation.residual.MomentumResidual` (De Luca's, as in the KRC; its
   DIAG form ``backward_euler`` with gain ``est_ext_gain``) on the nominal model with the noisy sensor
   torques (``torque_quadrature="interval"``: τ_k counts for the interval ending at sample k) and the
-  true joint velocity; ``est_ext_tcp_ft`` = (J Jᵀ + λ I)⁻¹ J r (damped least squares, λ = 1e-6),
-  order Fx Fy Fz Tz Ty Tx, base frame (the emulator's task frame);
+  true joint velocity, its Cᵀ q̇ computed in O(n) as ∂T/∂q
+  (:func:`anycontact.hal.sim.rigid_body.coriolis_transpose_qd`, Pinocchio's Christoffel-consistent C
+  to round-off); ``est_ext_tcp_ft`` = (J Jᵀ + λ I)⁻¹ J r (damped least squares, λ = 1e-6), order
+  Fx Fy Fz Tz Ty Tx, base frame (the emulator's task frame);
 * ``cmd_jnt_pos`` (the KRL position before FRI) and ``cmd_jnt_pos_fri_offset`` (commanded FRI
   position − cmd_jnt_pos, strategies 10 and 30 with JNTPOS); ``cmd_cart_pos`` = the flange frame
   at cmd_jnt_pos, ``cmd_cart_pos_fri_offset`` = the relative frame to the commanded ``cartPos``
@@ -28,8 +30,8 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
-import pinocchio as pin
 
+from anycontact.common.estimation import kernels as ek
 from anycontact.common.estimation.residual import MomentumResidual, ResidualConfig
 from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
@@ -55,6 +57,7 @@ MSR_OFFSETS = _float_offsets()
 MSR_TEMP, MSR_POS, MSR_CART = MSR_OFFSETS["temperature"], MSR_OFFSETS["msr_jnt_pos"], MSR_OFFSETS["msr_cart_pos"]
 MSR_CMD_CART, MSR_TRQ = MSR_OFFSETS["cmd_cart_pos"], MSR_OFFSETS["msr_jnt_trq"]
 MSR_JAC, MSR_MASS, MSR_GRAV = MSR_OFFSETS["jacobian"], MSR_OFFSETS["mass_matrix"], MSR_OFFSETS["gravity"]
+MSR_EXT, MSR_EXT_TCP = MSR_OFFSETS["est_ext_jnt_trq"], MSR_OFFSETS["est_ext_tcp_ft"]
 
 
 @nb.njit(cache=True)
@@ -115,14 +118,19 @@ def drive_temperature(T, tau_m, tau_max, ambient, dt):
 @nb.njit(cache=True)
 def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise,
                        trq_noise, q_cmd, tau_m, tau_max, ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd,
-                       m_diag, R, o, w, c, Iw, work):  # fmt: skip
-    """Every physical field of the measurement in one call, written into its wire-order float block
-    ``floats`` (:data:`anycontact.hal.interface.MSR_FLOAT_FIELDS`, offsets :data:`MSR_OFFSETS`):
+                       m_diag, R, o, w, c, Iw, work, t, ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                       res_state_i):  # fmt: skip
+    """Every field of the measurement that the KRC computes, in one call, written into its wire-order
+    float block ``floats`` (:data:`anycontact.hal.interface.MSR_FLOAT_FIELDS`, offsets :data:`MSR_OFFSETS`):
     :func:`sensor_values` with the standard normal draws of ``bank[row]`` (encoders' first when
     ``enc_noise`` > 0) scaled by ``enc_noise`` and ``trq_noise`` (``noise`` holds the torque
     sensors' noise; the encoders' is 0 without encoder noise), :func:`nominal_terms` at
-    msrJntPos (kept in ``q_msr``; ``M``, ``g``, ``pose``, ``pose_cmd`` keep the model's values for the
-    residual) and :func:`drive_temperature`; ``qd_out`` := q̇, ``m_diag`` := diag(M)."""
+    msrJntPos (kept in ``q_msr``; ``M``, ``g``, ``pose``, ``pose_cmd`` keep the model's values) and
+    :func:`drive_temperature`; ``qd_out`` := q̇, ``m_diag`` := diag(M). Then the KRC's residual at
+    sample time ``t`` [s] (:func:`~anycontact.common.estimation.kernels.residual_advance_ct` on the
+    ``res_*`` arrays of :meth:`MomentumResidual.kernel_arrays`, with Cᵀ q̇ of the nominal model at
+    (msrJntPos, q̇) from :func:`~anycontact.hal.sim.rigid_body.coriolis_transpose_qd` into ``ctqd``)
+    into estExtJntTrq and its TCP wrench (:func:`dls_wrench`) into estExtTcpFT."""
     n = q.shape[0]
     q_noise = np.zeros(n)
     k = 0
@@ -132,7 +140,8 @@ def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_no
         k = 1
     for i in range(n):
         noise[i] = bank[row, k, i] * trq_noise
-    sensor_values(q, tau_J, q_noise, enc_res, trq_bias, noise, q_msr, floats[MSR_TRQ : MSR_TRQ + n])
+    tau_msr = floats[MSR_TRQ : MSR_TRQ + n]
+    sensor_values(q, tau_J, q_noise, enc_res, trq_bias, noise, q_msr, tau_msr)
     floats[MSR_POS : MSR_POS + n] = q_msr
     qd_out[:] = qd
     J_fri = floats[MSR_JAC : MSR_JAC + 6 * n].reshape((6, n))
@@ -148,6 +157,13 @@ def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_no
             floats[MSR_CMD_CART + 4 * a + b] = pose_cmd[a, b]
     drive_temperature(T, tau_m, tau_max, ambient, dt)
     floats[MSR_TEMP : MSR_TEMP + n] = T
+    # the KRC's external torque estimate: R, o, w, c, Iw hold the kinematics at msrJntPos
+    rb.coriolis_transpose_qd(chain, rb.C_MASS_NOM, o, w, c, Iw, qd_out, ctqd, work)
+    ek.residual_advance_ct(M, ctqd, g, qd_out, tau_msr, t, True, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                           res_state_i)  # fmt: skip
+    ext = floats[MSR_EXT : MSR_EXT + n]
+    ext[:] = res_S[ek.RS_R]
+    dls_wrench(J_fri, ext, TCP_DLS_LAMBDA, floats[MSR_EXT_TCP : MSR_EXT_TCP + 6])
 
 
 class MeasurementBuilder:
@@ -159,7 +175,7 @@ class MeasurementBuilder:
         self.enc_res, self.enc_noise, self.trq_noise, self.trq_bias = rng_noise
         self.tau_max = np.array(params.tau_max)
         self.chain = rb.chain_constants(params, params)
-        self.model = LwrModel(params)  # the KRC's nominal model: M, C, g for the residual
+        self.model = LwrModel(params)  # the KRC's nominal model's M, g (the residual's, filled by measurement_kernel)
         self.residual = MomentumResidual(
             self.model,
             ResidualConfig(
@@ -184,6 +200,8 @@ class MeasurementBuilder:
         self._Iw = np.zeros((n, 3, 3))
         self._work = np.zeros((n + 1, 16))
         self.temperature = np.full(n, params.temperature_ambient)
+        self._ctqd = np.zeros(n)
+        self._residual_arrays = self.residual.kernel_arrays()
 
     def reset(self) -> None:
         self.residual.reset()
@@ -195,7 +213,7 @@ class MeasurementBuilder:
         """The period's physical fields: msrJntPos (noise, quantisation), msrJntTrq (bias, noise), the
         nominal model at msrJntPos (massMatrix, gravity, msrCartPos, jacobian; its diagonal into
         ``m_diag``), cmdCartPos at ``q_cmd``, the drive temperatures (compiled, one call:
-        :func:`measurement_kernel`), then the KRC's residual and TCP wrench.
+        :func:`measurement_kernel`, which also advances the KRC's residual and its TCP wrench).
 
         ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true joint torques and
         ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s]."""
@@ -211,13 +229,8 @@ class MeasurementBuilder:
             self.chain, p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res,
             self.trq_bias, self._noise, self.trq_noise, q_cmd, tau_m, self.tau_max, p.temperature_ambient, self.period,
             self.temperature, m.floats, self._q, self._qd, mod.M, mod.g, self._pose, self._pose_cmd, m_diag,
-            R, o, w, c, self._Iw, self._work,
+            R, o, w, c, self._Iw, self._work, float(time), self._ctqd, *self._residual_arrays,
         )  # fmt: skip
-        # the residual reads M, C and g of its model: C from Pinocchio (Christoffel-consistent, Ṁ = C + Cᵀ)
-        mod.C[:] = pin.computeCoriolisMatrix(mod.model, mod.data, self._q, self._qd)
-        r = self.residual.update(time, self._qd, m.msr_jnt_trq)
-        m.est_ext_jnt_trq[:] = r
-        dls_wrench(m.jacobian, m.est_ext_jnt_trq, TCP_DLS_LAMBDA, m.est_ext_tcp_ft)
 
     def commanded(
         self, m: Measurement, cmd_jnt_pos: np.ndarray, offset: np.ndarray, cart_offset: np.ndarray | None

@@ -16,6 +16,7 @@ arrays and allocate nothing, so that :mod:`anycontact.hal.sim.period_kernel` can
 * :func:`mass_matrix` — M(q) by composite rigid bodies, S_jᵀ I_C(k) S_k with the spatial inertia of
   links k..n-1 taken at the world origin;
 * :func:`bias_forces` — C(q, q̇) q̇ + g(q) by Newton-Euler (gravity as an upward base acceleration);
+* :func:`coriolis_transpose_qd` — C(q, q̇)ᵀ q̇ (the momentum residual's term) in O(n) as ∂T/∂q;
 * :func:`gravity_torques` — g(q) alone (q̇ = 0), ``g_i = w_i · ((h_i − m_i o_i) × g_up)`` with the
   composite mass m_i and first moment h_i of links i..n-1;
 * :func:`flange_jacobian` — the flange pose and its world-aligned 6 x n Jacobian (rows vx vy vz ωx ωy ωz);
@@ -271,6 +272,64 @@ def gravity_torques(chain, mass_col, gravity, o, w, c, out):
         # (h − m o_i) × (0, 0, g)
         r0, r1 = h0 - mc * o[i, 0], h1 - mc * o[i, 1]
         out[i] = gravity * (w[i, 0] * r1 - w[i, 1] * r0)
+
+
+@nb.njit(cache=True)
+def coriolis_transpose_qd(chain, mass_col, o, w, c, Iw, qd, out, work):
+    """C(q, q̇)ᵀ q̇ (n,) for the Christoffel-consistent C (Ṁ = C + Cᵀ, Pinocchio's), in O(n).
+
+    Cᵀ q̇ = Ṁ q̇ − C q̇ = ∂T/∂q with T = ½ q̇ᵀ M q̇ (Lagrange: C q̇ = Ṁ q̇ − ∂T/∂q). In spatial
+    vectors at the world origin (joint twists S_i = [w_i; o_i × w_i], link twists V_k = Σ_{j≤k} S_j q̇_j,
+    momenta h_k = [I_c,k ω_k + c_k × p_k; p_k], p_k = m_k v_c,k): ∂V_k/∂q_i = S_i × (V_k − V_i) and
+    ∂I_k/∂q_i = S_i ×* I_k − I_k S_i × for k ≥ i, so ∂T/∂q_i = (Σ_{k≥i} h_k) · (V_i × S_i).
+    ``Iw`` from :func:`world_inertias`; scratch ``work`` (n+1, 16) (rows: ω_i, v_i at the origin, h_i)."""
+    n = chain.shape[0]
+    # forward: the link twists and momenta
+    w0 = w1 = w2 = 0.0
+    v0 = v1 = v2 = 0.0
+    for i in range(n):
+        qdi = qd[i]
+        ax, ay, az = w[i, 0], w[i, 1], w[i, 2]
+        w0 += ax * qdi
+        w1 += ay * qdi
+        w2 += az * qdi
+        v0 += (o[i, 1] * az - o[i, 2] * ay) * qdi
+        v1 += (o[i, 2] * ax - o[i, 0] * az) * qdi
+        v2 += (o[i, 0] * ay - o[i, 1] * ax) * qdi
+        work[i, 0], work[i, 1], work[i, 2] = w0, w1, w2
+        work[i, 3], work[i, 4], work[i, 5] = v0, v1, v2
+        cx, cy, cz = c[i, 0], c[i, 1], c[i, 2]
+        m = chain[i, mass_col]
+        p0 = m * (v0 + (w1 * cz - w2 * cy))  # m v_c, v_c = v_origin + ω × c
+        p1 = m * (v1 + (w2 * cx - w0 * cz))
+        p2 = m * (v2 + (w0 * cy - w1 * cx))
+        Ii = Iw[i]
+        work[i, 6] = Ii[0, 0] * w0 + Ii[0, 1] * w1 + Ii[0, 2] * w2 + (cy * p2 - cz * p1)
+        work[i, 7] = Ii[1, 0] * w0 + Ii[1, 1] * w1 + Ii[1, 2] * w2 + (cz * p0 - cx * p2)
+        work[i, 8] = Ii[2, 0] * w0 + Ii[2, 1] * w1 + Ii[2, 2] * w2 + (cx * p1 - cy * p0)
+        work[i, 9], work[i, 10], work[i, 11] = p0, p1, p2
+    # backward: the momenta of links i..n-1 against V_i × S_i
+    L0 = L1 = L2 = 0.0
+    P0 = P1 = P2 = 0.0
+    for i in range(n - 1, -1, -1):
+        L0 += work[i, 6]
+        L1 += work[i, 7]
+        L2 += work[i, 8]
+        P0 += work[i, 9]
+        P1 += work[i, 10]
+        P2 += work[i, 11]
+        ax, ay, az = w[i, 0], w[i, 1], w[i, 2]
+        ux = o[i, 1] * az - o[i, 2] * ay  # o_i × w_i
+        uy = o[i, 2] * ax - o[i, 0] * az
+        uz = o[i, 0] * ay - o[i, 1] * ax
+        a0, a1, a2 = work[i, 0], work[i, 1], work[i, 2]
+        b0, b1, b2 = work[i, 3], work[i, 4], work[i, 5]
+        # V_i × S_i = [ω × w; ω × u + v × w]
+        xa0, xa1, xa2 = a1 * az - a2 * ay, a2 * ax - a0 * az, a0 * ay - a1 * ax
+        xl0 = (a1 * uz - a2 * uy) + (b1 * az - b2 * ay)
+        xl1 = (a2 * ux - a0 * uz) + (b2 * ax - b0 * az)
+        xl2 = (a0 * uy - a1 * ux) + (b0 * ay - b1 * ax)
+        out[i] = L0 * xa0 + L1 * xa1 + L2 * xa2 + P0 * xl0 + P1 * xl1 + P2 * xl2
 
 
 @nb.njit(cache=True)
