@@ -119,6 +119,8 @@ class SimBackend(RobotBackend):
             self.scenario_clock = ScenarioClock.for_emulator(self.emulator, self._held_name)
         else:
             self.emulator.reset()
+        if self.pacing == "realtime":
+            self.emulator.double_buffer_measurements()
         self.requester = KrlRequester()
         self._has_answer = False
         self._delivered = False
@@ -208,12 +210,10 @@ class SimBackend(RobotBackend):
         self._stepped = True
 
     def _deliver(self, now_ns: int) -> None:
-        if self.pacing == "lockstep":
-            # the emulator only overwrites its measurement in the next receive(): hand it out as is
-            self._out = self.emulator.measurement
-        else:
-            # realtime computes the next period inside send(): the caller keeps its own copy
-            self._out.copy_from(self.emulator.measurement)
+        # lock-step: the emulator only overwrites its measurement in the next receive(); realtime
+        # computes the next period inside send(), into the emulator's other measurement buffer
+        # (LwrEmulator.double_buffer_measurements): either way the object can be handed out as is
+        self._out = self.emulator.measurement
         self._out.recv_ns = now_ns
         self._released_ns = now_ns
         self._delivered = True

@@ -147,6 +147,7 @@ class LwrEmulator:
         self.controller.set_sensor_bias(trq_bias)
         self.builder = MeasurementBuilder(p, self.period, cfg.est_ext_gain, (enc_res, enc_noise, trq_noise, trq_bias))
         self._msr = Measurement()
+        self._spare: Measurement | None = None  # the back buffer (double_buffer_measurements)
         self._last_cmd = Command()
         self._m_diag = np.zeros(n)
         self.reset()
@@ -168,6 +169,7 @@ class LwrEmulator:
         self.rng = np.random.default_rng([int(cfg.seed), 0x6E6F6973])  # "nois"
         q0 = np.array(self.params.home_q if cfg.q0 is None else cfg.q0, dtype=float)
         self.arm.set_state(q0)
+        self._external_on = True  # whether xfrc_applied may hold human forces (cleared after the first period)
         self.integrator.reset()
         self.controller.reset_observer()
         self.human.reset()
@@ -196,8 +198,19 @@ class LwrEmulator:
 
     @property
     def measurement(self) -> Measurement:
-        """The current measurement MSR_k (reused object: copy it to keep it)."""
+        """The current measurement MSR_k (reused object: copy it to keep it; with
+        :meth:`double_buffer_measurements` it stays intact during the next :meth:`step`)."""
         return self._msr
+
+    def double_buffer_measurements(self) -> None:
+        """From now on each period's measurement is written into the other of two objects, so the one
+        handed out last (MSR_k) stays intact while :meth:`step` computes MSR_k+1 and is overwritten
+        only by the step after: a caller that reads MSR_k while the next period is computed needs
+        no copy of it (the real-time :class:`~anycontact.hal.sim.backend.SimBackend`). Every field is
+        written every period, so both objects are complete measurements."""
+        if self._spare is None:
+            self._spare = Measurement()
+            self._spare.copy_from(self._msr)
 
     def step(self, command: Command | None, answer_latency_s: float | None, record: bool = True) -> Measurement:
         """One sample period: apply ``command`` (the answer to MSR_k) and return MSR_k+1.
@@ -383,10 +396,15 @@ class LwrEmulator:
         human = self.human
         human.update(self.time)
         self.integrator.integrate(self.time, self._n_ticks)  # leaves arm.tau_J at the period's end
-        if not human.active:
+        if human.active:
+            self._external_on = True
+        elif self._external_on:  # the last contact retired: clear its forces once, not every period
             self.arm.clear_external()
+            self._external_on = False
 
     def _fill_measurement(self) -> None:
+        if self._spare is not None:  # write MSR_k+1 into the back buffer; MSR_k stays as it was handed out
+            self._msr, self._spare = self._spare, self._msr
         m, arm, b, sp = self._msr, self.arm, self.builder, self.setpoints
         b.measure(m, arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, self.time, sp.cmd_jnt_pos, self.rng, self._m_diag)
         cart = self.state == _CMD and self.strategy == _CARTESIAN

@@ -123,8 +123,8 @@ class CompiledIntegrator:
         self.reset()
         # load the compiled period now (numba's cache: 0.1-0.3 s on this machine kind), not in the first
         # period of a real-time run; with no ticks it only sets arm.tau_J from the current state
-        self.flags[pk.FL_TICKS] = 0
-        pk.run_period(0.0, *self._args_for(0))
+        pk.run_period(0.0, 0, pk.LAW_JOINT, False, False, False, *self._args_for(0))
+        self.qpos[:] = self._qpos_end
 
     @staticmethod
     def _friction_constants(arm: ElasticArm) -> tuple[np.ndarray, float, np.ndarray]:
@@ -159,28 +159,21 @@ class CompiledIntegrator:
         self.qvel_prev[:] = self.qvel
 
     def integrate(self, t0: float, n_ticks: int) -> None:
-        arm, ctrl, human = self.arm, self.controller, self.human
-        fl = self.flags
-        self.rot[:, pk.RT_BIAS] = arm.sensor_bias  # the torque sensors' bias the loop regulates [Nm]
-        fl[pk.FL_TICKS] = n_ticks
-        fl[pk.FL_LAW] = ctrl.law
-        fl[pk.FL_BRAKED] = arm.braked
-        fl[pk.FL_CLAMPED] = arm.clamped
+        arm, human = self.arm, self.human
         active = human.active
         nc = len(active)
-        fl[pk.FL_CONTACT] = nc > 0
         if nc and not self._loaded_are(active):
             if nc > MAX_CONTACTS:
                 raise ValueError(f"more than {MAX_CONTACTS} simultaneous human contacts")
             self._load_contacts(active)
-        pk.run_period(t0, *self._args_for(nc))
+        # the switches as plain scalars (the kernel stores them): no numpy item writes per period
+        pk.run_period(t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0, *self._args_for(nc))
         for k in range(nc):
             a = active[k]
             a.point_world[:] = self.hout[k, 0:3]
             a.force_world[:] = self.hout[k, 3:6]
-        # mj_data's kinematics as after mj_step: those of the last step's start
-        self._qpos_end[:] = self.qpos
-        self.qpos[:] = self.qpos_prev
+        # mj_data's kinematics as after mj_step: those of the last step's start (run_period left
+        # qpos at it and the period's end in _qpos_end)
         mujoco.mj_kinematics(arm.model, arm.data)
         self.qpos[:] = self._qpos_end
 
@@ -191,14 +184,14 @@ class CompiledIntegrator:
         return args
 
     def _run_period_args(self, nc: int) -> tuple:
-        """run_period's arguments after t0 for ``nc`` contacts: every one an array that lives as long
+        """run_period's arguments after its scalars for ``nc`` contacts: every one an array that lives as long
         as the arm (updated in place, never rebound), so the tuple is built once per contact count."""
         arm, ctrl, ws = self.arm, self.controller, self.ws
         return (
             self.chain, self.chain_nom, self.rot, self.sc, self.flags, self.frictionloss, self.qpos, self.qvel,
             self.qpos_prev, self.qvel_prev, self.tau_m, ctrl.y, self.xfrc, ctrl.joint_targets, ctrl.cart_targets,
             ctrl.null_targets, self.hc[:nc], self.hout[:nc], arm.clamp_q, ws.R, ws.o, ws.w, ws.c, ws.Rs, ws.os,
-            ws.ws, ws.cs, ws.M, ws.work, ws.Iw, ws.vec, ws.big, arm.tau_J,
+            ws.ws, ws.cs, ws.M, ws.work, ws.Iw, ws.vec, ws.big, arm.tau_J, arm.sensor_bias, self._qpos_end,
         )  # fmt: skip
 
     def _loaded_are(self, active: list) -> bool:

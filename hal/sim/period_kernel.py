@@ -247,18 +247,31 @@ def physics_step(chain, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev, qve
 
 @nb.njit(cache=True)
 def run_period(
-    t0, chain, chain_nom, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev, qvel_prev, tau_m, y, xfrc,
-    jt, ct, nt, hc, hout, clamp_q, R, o, w, c, Rs, os, ws_, cs, M, work, Iw, v, big, tau_J,
+    t0, n_ticks, law, braked, clamped, contact, chain, chain_nom, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev,
+    qvel_prev, tau_m, y, xfrc, jt, ct, nt, hc, hout, clamp_q, R, o, w, c, Rs, os, ws_, cs, M, work, Iw, v, big, tau_J,
+    sensor_bias, qpos_end,
 ):  # fmt: skip
-    """All ticks of one FRI period (module docstring). State arrays are updated in place; ``tau_J``
-    gets the true joint torques K(θ − q) + D(θ̇ − q̇) [Nm] at the period's end
-    (:meth:`anycontact.hal.sim.physics.ElasticArm.update_tau_J`, the same arithmetic).
+    """All ``n_ticks`` ticks of one FRI period from KRC time ``t0`` [s] (module docstring) with the
+    period's law (LAW_*), brake, clamp and human-contact switches (stored into ``flags``) and the
+    torque sensors' bias ``sensor_bias`` [Nm] (into ``rot``). State arrays are updated in place;
+    ``tau_J`` gets the true joint torques K(θ − q) + D(θ̇ − q̇) [Nm] at the period's end
+    (:meth:`anycontact.hal.sim.physics.ElasticArm.update_tau_J`, the same arithmetic). On return
+    ``qpos_end`` holds the period's final positions and ``qpos`` the last step's start (``qpos_prev``),
+    so that the caller can compute MuJoCo's kinematics of that state (what ``mj_data`` holds after
+    ``mj_step``) before it puts ``qpos_end`` back.
 
     ``chain`` is the physics (MuJoCo's compiled model), ``chain_nom`` the KRC's nominal model (the
     parameter file): the Cartesian law uses all of it, the joint law its masses for g_nom, on the
     physics' kinematics (MuJoCo stores the geometry to 10 digits: g_nom differs by ~1e-10 Nm)."""
-    n_ticks, dec, hd = flags[FL_TICKS], flags[FL_DEC], flags[FL_HUMAN_DEC]
-    human = flags[FL_CONTACT] != 0
+    flags[FL_TICKS] = n_ticks
+    flags[FL_LAW] = law
+    flags[FL_BRAKED] = braked
+    flags[FL_CLAMPED] = clamped
+    flags[FL_CONTACT] = contact
+    for i in range(rot.shape[0]):
+        rot[i, RT_BIAS] = sensor_bias[i]
+    dec, hd = flags[FL_DEC], flags[FL_HUMAN_DEC]
+    human = contact != 0
     cartesian = flags[FL_LAW] == LAW_CARTESIAN
     u = v[5, : chain.shape[0]]
     wsp = (R, o, w, c, M, work, Iw)
@@ -284,3 +297,6 @@ def run_period(
                          clamp_q, wsp, v)  # fmt: skip
     for i in range(n):
         tau_J[i] = rot[i, RT_K] * (qpos[n + i] - qpos[i]) + rot[i, RT_D] * (qvel[n + i] - qvel[i])
+    for j in range(2 * n):
+        qpos_end[j] = qpos[j]
+        qpos[j] = qpos_prev[j]
