@@ -463,6 +463,9 @@ class ActiveContact:
         self.force_world = np.zeros(3)
         self.touch_along_d = float(point_world @ spec.direction)
         self.until = spec.t_end + 1e-12  # [s] active while t <= until
+        # plain floats for the per-period hand placement (a numpy call costs far more than the arithmetic)
+        self.normal_hand = tuple(float(x) * HAND_RADIUS for x in normal_link)  # hand radius along the normal
+        self.direction = tuple(float(x) for x in spec.direction)
 
 
 class VirtualHuman:
@@ -495,7 +498,6 @@ class VirtualHuman:
         self._last_visual_hand: np.ndarray | None = None  # hand centre at the last touch
         self._last_visual_dir = np.array([0.0, 1.0, 0.0])
         self._parked_dir = np.array([0.0, 1.0, 0.0])
-        self._touch = np.zeros(3)
         self._placed_hand: tuple[float, float, float] | None = None  # what the mocap bodies show now
         self._placed_dir: tuple[float, float, float] | None = None
         self._last_dir_source: np.ndarray | None = None  # the array _last_visual_dir was copied from
@@ -586,29 +588,23 @@ class VirtualHuman:
 
     def _place_visuals(self, t: float) -> None:
         if self.active:
-            a = self.active[0]
-            R = self._xmat[self.arm.link_body_ids[a.link - 1]].reshape(3, 3)
-            touch = self._touch
-            np.dot(R, a.normal_link, out=touch)  # hand_centre(point, R n), in place
-            touch *= HAND_RADIUS
-            touch += a.point_world
-            d, gap = a.spec.direction, 0.0
+            self._place_touching(self.active[0])
+            return
+        contacts = self.scenario.contacts
+        nxt = contacts[self._next] if self._next < len(contacts) else None
+        if nxt is not None and t >= nxt.t_start - nxt.approach_s:
+            pl, nl = self.contact_geometry(nxt)
+            touch = self._touch_hand(nxt.link, self._world(nxt.link, pl, np.zeros(3)), nl)
+            d = nxt.direction
+            frac = (nxt.t_start - t) / nxt.approach_s if nxt.approach_s > 0 else 0.0
+            gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
+        elif self._last_visual_hand is not None:
+            touch, d = self._last_visual_hand, self._last_visual_dir
+            last = contacts[self._next - 1] if self._next > 0 else None
+            frac = (t - last.t_end) / last.approach_s if last is not None and last.approach_s > 0 else 1.0
+            gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
         else:
-            contacts = self.scenario.contacts
-            nxt = contacts[self._next] if self._next < len(contacts) else None
-            if nxt is not None and t >= nxt.t_start - nxt.approach_s:
-                pl, nl = self.contact_geometry(nxt)
-                touch = self._touch_hand(nxt.link, self._world(nxt.link, pl, np.zeros(3)), nl)
-                d = nxt.direction
-                frac = (nxt.t_start - t) / nxt.approach_s if nxt.approach_s > 0 else 0.0
-                gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
-            elif self._last_visual_hand is not None:
-                touch, d = self._last_visual_hand, self._last_visual_dir
-                last = contacts[self._next - 1] if self._next > 0 else None
-                frac = (t - last.t_end) / last.approach_s if last is not None and last.approach_s > 0 else 1.0
-                gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
-            else:
-                touch, d, gap = None, None, PARK_DISTANCE
+            touch, d, gap = None, None, PARK_DISTANCE
         if touch is None:
             self._set_mocap(self.hand_pos, self._parked_dir)
             return
@@ -621,13 +617,35 @@ class VirtualHuman:
             self._last_dir_source = d
         self._set_mocap(touch - d * gap if gap else touch, d)
 
+    def _place_touching(self, a: ActiveContact) -> None:
+        """The hand on contact ``a`` (hand_centre(point, R n) with the link's rotation R now), the
+        forearm behind it: the every-period case of :meth:`_place_visuals`, in plain floats."""
+        r = self._xmat[self.arm.link_body_ids[a.link - 1]].tolist()  # R row-major
+        n0, n1, n2 = a.normal_hand
+        p0, p1, p2 = a.point_world.tolist()
+        h0 = r[0] * n0 + r[1] * n1 + r[2] * n2 + p0
+        h1 = r[3] * n0 + r[4] * n1 + r[5] * n2 + p1
+        h2 = r[6] * n0 + r[7] * n1 + r[8] * n2 + p2
+        if self._last_visual_hand is None:
+            self._last_visual_hand = np.zeros(3)
+        self._last_visual_hand[:] = (h0, h1, h2)
+        d = a.spec.direction
+        if d is not self._last_visual_dir and d is not self._last_dir_source:  # a new direction: keep a copy
+            self._last_visual_dir = d.copy()
+            self._last_dir_source = d
+        self._set_mocap_at(h0, h1, h2, d, a.direction)
+
     def _set_mocap(self, hand: np.ndarray, d: np.ndarray) -> None:
-        """Place the hand at ``hand`` and the forearm behind it along −``d`` (skipped when nothing moved)."""
-        h0, h1, h2 = float(hand[0]), float(hand[1]), float(hand[2])
-        dd = (float(d[0]), float(d[1]), float(d[2]))
-        if dd == self._placed_dir and (h0, h1, h2) == self._placed_hand:
+        """:meth:`_set_mocap_at` for a hand centre and direction given as arrays."""
+        self._set_mocap_at(float(hand[0]), float(hand[1]), float(hand[2]), d, (float(d[0]), float(d[1]), float(d[2])))
+
+    def _set_mocap_at(self, h0: float, h1: float, h2: float, d: np.ndarray, dd: tuple[float, float, float]) -> None:
+        """Place the hand centre at (h0, h1, h2) and the forearm behind it along −``d`` (``dd`` = ``d``
+        as floats); skipped when nothing moved."""
+        new_dir = dd != self._placed_dir
+        if not new_dir and (h0, h1, h2) == self._placed_hand:
             return  # nothing moved (parked hand): skip the work
-        if dd != self._placed_dir:
+        if new_dir:
             self.forearm_quat = _quat_z_to(-np.asarray(d, dtype=float))
             self._placed_dir = dd
         self._placed_hand = (h0, h1, h2)
@@ -638,10 +656,13 @@ class VirtualHuman:
         self.forearm_pos = fp = np.array((h0 - dd[0] * b, h1 - dd[1] * b, h2 - dd[2] * b))
         if self._hand_mocap >= 0:
             self._mocap_pos[self._hand_mocap] = hp
-            self._mocap_quat[self._hand_mocap] = self.hand_quat
         if self._forearm_mocap >= 0:
             self._mocap_pos[self._forearm_mocap] = fp
-            self._mocap_quat[self._forearm_mocap] = self.forearm_quat
+        if new_dir:  # the orientations change only with the direction (a reset clears _placed_dir)
+            if self._hand_mocap >= 0:
+                self._mocap_quat[self._hand_mocap] = self.hand_quat
+            if self._forearm_mocap >= 0:
+                self._mocap_quat[self._forearm_mocap] = self.forearm_quat
 
     # -- per physics step ----------------------------------------------------------------------
     def apply(self, t: float) -> None:
