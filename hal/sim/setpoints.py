@@ -21,20 +21,67 @@ its targets:
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import CmdFlags, Command, Strategy
+from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy
 from anycontact.hal.sim import cartesian as cz
 from anycontact.hal.sim import rigid_body as rb
 from anycontact.hal.sim.config import EmulatorConfig
-from anycontact.hal.sim.torque_loop import KrcTorqueControl
+from anycontact.hal.sim.torque_loop import KrcTorqueControl, joint_targets
 
 _JNTPOS, _JNTTRQ = int(CmdFlags.JNTPOS), int(CmdFlags.JNTTRQ)
 _JNTSTIFF, _JNTDAMP = int(CmdFlags.JNTSTIFF), int(CmdFlags.JNTDAMP)
 _CARTPOS, _TCPFT = int(CmdFlags.CARTPOS), int(CmdFlags.TCPFT)
 _CARTSTIFF, _CARTDAMP = int(CmdFlags.CARTSTIFF), int(CmdFlags.CARTDAMP)
 _POSITION, _CARTESIAN = int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)
+
+
+def _cmd_offsets() -> dict[str, int]:
+    offsets, off = {}, 0
+    for name, size in CMD_FLOAT_FIELDS:
+        offsets[name] = off
+        off += size
+    return offsets
+
+
+_CMD_OFF = _cmd_offsets()
+#: where the joint fields start in a Command's wire-order float block (Command.floats)
+CMD_POS, CMD_TRQ = _CMD_OFF["jnt_pos"], _CMD_OFF["add_jnt_trq"]
+CMD_STIFF, CMD_DAMP = _CMD_OFF["jnt_stiffness"], _CMD_OFF["jnt_damping"]
+
+
+@nb.njit(cache=True)
+def joint_command_targets(cmd, flags, position, q_target, cmd_jnt_pos, offset, q_next, k_cmd, d_cmd, tau_cmd, k_pos,
+                          d_pos, jt, m_diag, period_s):  # fmt: skip
+    """A joint strategy's period targets from a command's float block ``cmd`` (Command.floats) in one
+    call (:meth:`KrcSetpoints.from_command`): ``position`` (strategy 10) takes jntPos with the stiff
+    gains ``k_pos``/``d_pos`` and the velocity feed-forward over ``period_s``; joint impedance (30)
+    takes jntPos, jntStiffness, jntDamping, addJntTrq where ``flags`` has them (stiffness and
+    damping otherwise stay, the torque is 0, the position holds ``q_target``). Writes the FRI offset
+    (commanded − cmdJntPos), the joint-law rows ``jt`` (torque_loop.joint_targets, from ``q_target``
+    to the new position) and then ``q_target`` := the new position [rad]."""
+    n = q_target.shape[0]
+    take_pos = position or (flags & _JNTPOS) != 0
+    for i in range(n):
+        if take_pos:
+            q_next[i] = cmd[CMD_POS + i]
+            offset[i] = q_next[i] - cmd_jnt_pos[i]
+        else:
+            q_next[i] = q_target[i]
+        if not position:
+            if flags & _JNTSTIFF:
+                k_cmd[i] = cmd[CMD_STIFF + i]
+            if flags & _JNTDAMP:
+                d_cmd[i] = cmd[CMD_DAMP + i]
+            tau_cmd[i] = cmd[CMD_TRQ + i] if flags & _JNTTRQ else 0.0
+    if position:
+        joint_targets(jt, q_target, q_next, k_pos, d_pos, tau_cmd, False, m_diag, period_s)
+    else:
+        joint_targets(jt, q_target, q_next, k_cmd, d_cmd, tau_cmd, True, m_diag, 0.0)
+    for i in range(n):
+        q_target[i] = q_next[i]
 
 
 class KrcSetpoints:
@@ -118,27 +165,11 @@ class KrcSetpoints:
         if strategy == _CARTESIAN:
             self._cartesian(cmd, flags, m_diag, q_msr)
             return
-        ctrl, qn = self.controller, self._q_next
-        if strategy == _POSITION:
-            qn[:] = cmd.jnt_pos
-            np.subtract(qn, self.cmd_jnt_pos, out=self.offset)
-            ctrl.set_targets(self.q_target, qn, self.k_pos, self.d_pos, None, m_diag, self.period, self.n_ticks)
-        else:
-            if flags & _JNTPOS:
-                qn[:] = cmd.jnt_pos
-                np.subtract(qn, self.cmd_jnt_pos, out=self.offset)
-            else:
-                qn[:] = self.q_target
-            if flags & _JNTSTIFF:
-                self.k_cmd[:] = cmd.jnt_stiffness
-            if flags & _JNTDAMP:
-                self.d_cmd[:] = cmd.jnt_damping
-            if flags & _JNTTRQ:
-                self.tau_cmd[:] = cmd.add_jnt_trq
-            else:
-                self.tau_cmd[:] = 0.0
-            ctrl.set_targets(self.q_target, qn, self.k_cmd, self.d_cmd, self.tau_cmd, m_diag, 0.0, self.n_ticks)
-        self.q_target[:] = qn
+        ctrl = self.controller
+        joint_command_targets(cmd.floats, flags, strategy == _POSITION, self.q_target, self.cmd_jnt_pos, self.offset,
+                              self._q_next, self.k_cmd, self.d_cmd, self.tau_cmd, self.k_pos, self.d_pos,
+                              ctrl.joint_targets, m_diag, self.period)  # fmt: skip
+        ctrl.joint_targets_written(self.n_ticks)
 
     def _cartesian(self, cmd: Command, flags: int, m_diag: np.ndarray, q_msr: np.ndarray) -> None:
         ct, nt = self._ct, self._nt

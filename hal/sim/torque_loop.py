@@ -159,10 +159,15 @@ class KrcTorqueControl:
         ``period_s`` > 0 makes the damping act on the velocity error (q̇_set − q̇) with
         q̇_set = (q_to − q_from)/period (position mode); 0 damps q̇ itself (impedance mode).
         """
-        self.law = LAW_JOINT
         has_tau = tau_add is not None
         joint_targets(self.joint_targets, q_from, q_to, stiffness, damping_norm, tau_add if has_tau else self._tmp,
                       has_tau, m_diag, float(period_s))  # fmt: skip
+        self.joint_targets_written(n_ticks)
+
+    def joint_targets_written(self, n_ticks: int) -> None:
+        """:attr:`joint_targets` were just filled for a period of ``n_ticks`` ticks (by :meth:`set_targets`
+        or by a compiled caller, :func:`anycontact.hal.sim.setpoints.joint_command_targets`)."""
+        self.law = LAW_JOINT
         self._n_ticks = n_ticks
         self._tables_valid = False
 
