@@ -158,6 +158,16 @@ _MSR_SCALARS = ("send_seq", "refl_seq", "timestamp", "state", "quality", "desire
                 "desired_cmd_sample_time", "safety_limits", "power", "control", "error", "warning", "recv_ns")
 
 
+def float_offsets(table: tuple[tuple[str, int], ...]) -> dict[str, int]:
+    """Where each float array of ``table`` (:data:`MSR_FLOAT_FIELDS`, :data:`CMD_FLOAT_FIELDS`) starts in
+    its message's ``floats`` block: for compiled code that reads or writes the block directly."""
+    offsets, off = {}, 0
+    for name, n in table:
+        offsets[name] = off
+        off += n
+    return offsets
+
+
 def _pack(obj: object, table: tuple[tuple[str, int], ...]) -> np.ndarray:
     """One float64 buffer for the float arrays of ``table`` (wire order); each attribute becomes a
     view on it of its own shape, keeping the values it had."""

@@ -35,7 +35,7 @@ from anycontact.common.estimation import kernels as ek
 from anycontact.common.estimation.residual import MomentumResidual, ResidualConfig
 from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import IDENTITY_FRAME, MSR_FLOAT_FIELDS, Measurement
+from anycontact.hal.interface import IDENTITY_FRAME, MSR_FLOAT_FIELDS, Measurement, float_offsets
 from anycontact.hal.sim import rigid_body as rb
 
 #: λ of the damped least-squares TCP wrench estimate [Nm²]
@@ -44,16 +44,8 @@ TCP_DLS_LAMBDA = 1e-6
 NOISE_BANK_PERIODS = 64
 
 
-def _float_offsets() -> dict[str, int]:
-    offsets, off = {}, 0
-    for name, size in MSR_FLOAT_FIELDS:
-        offsets[name] = off
-        off += size
-    return offsets
-
-
 #: where each float array of a :class:`Measurement` starts in its wire-order float block
-MSR_OFFSETS = _float_offsets()
+MSR_OFFSETS = float_offsets(MSR_FLOAT_FIELDS)
 MSR_TEMP, MSR_POS, MSR_CART = MSR_OFFSETS["temperature"], MSR_OFFSETS["msr_jnt_pos"], MSR_OFFSETS["msr_cart_pos"]
 MSR_CMD_CART, MSR_TRQ = MSR_OFFSETS["cmd_cart_pos"], MSR_OFFSETS["msr_jnt_trq"]
 MSR_JAC, MSR_MASS, MSR_GRAV = MSR_OFFSETS["jacobian"], MSR_OFFSETS["mass_matrix"], MSR_OFFSETS["gravity"]

@@ -25,7 +25,7 @@ import numba as nb
 import numpy as np
 
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy
+from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy, float_offsets
 from anycontact.hal.sim import cartesian as cz
 from anycontact.hal.sim import rigid_body as rb
 from anycontact.hal.sim.config import EmulatorConfig
@@ -36,17 +36,7 @@ _JNTSTIFF, _JNTDAMP = int(CmdFlags.JNTSTIFF), int(CmdFlags.JNTDAMP)
 _CARTPOS, _TCPFT = int(CmdFlags.CARTPOS), int(CmdFlags.TCPFT)
 _CARTSTIFF, _CARTDAMP = int(CmdFlags.CARTSTIFF), int(CmdFlags.CARTDAMP)
 _POSITION, _CARTESIAN = int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)
-
-
-def _cmd_offsets() -> dict[str, int]:
-    offsets, off = {}, 0
-    for name, size in CMD_FLOAT_FIELDS:
-        offsets[name] = off
-        off += size
-    return offsets
-
-
-_CMD_OFF = _cmd_offsets()
+_CMD_OFF = float_offsets(CMD_FLOAT_FIELDS)
 #: where the joint fields start in a Command's wire-order float block (Command.floats)
 CMD_POS, CMD_TRQ = _CMD_OFF["jnt_pos"], _CMD_OFF["add_jnt_trq"]
 CMD_STIFF, CMD_DAMP = _CMD_OFF["jnt_stiffness"], _CMD_OFF["jnt_damping"]
