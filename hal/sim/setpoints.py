@@ -102,6 +102,11 @@ class KrcSetpoints:
         self._M, self._Lam = np.zeros((n, n)), np.zeros((6, 6))
         self._scratch = np.zeros((n + 6, n + 6))
         self._d_phys6 = np.zeros(6)
+        # load the compiled joint targets now (numba's cache: 0.1-0.3 s here), not in the first
+        # command-mode period of a real-time run, where it costs a burst of missed periods
+        z = np.zeros(n)
+        joint_command_targets(Command().floats, 0, False, z.copy(), z, z.copy(), z.copy(), z.copy(), z.copy(),
+                              z.copy(), z, z, np.zeros((6, n)), z, self.period)  # fmt: skip
 
     def reset(self, q0: np.ndarray) -> None:
         cfg = self.config
