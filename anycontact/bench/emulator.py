@@ -20,7 +20,13 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   each sleep the caches are cold and the core itself runs slower for hundreds of µs (measured on
   the project's 2-core VMs: a tiny cache-resident Python loop takes 4x its back-to-back time right
   after a 4 ms sleep and still 2x some 300 µs later; the emulator's step 3-4x, compiled kernels
-  about 2x). Every µs of per-period work costs 2-4 µs here, so the lever is less work per period.
+  about 2x). Every µs of per-period work costs 2-4 µs here, so the lever is less work per period,
+  above all fewer Python-level calls (each numpy call or Python method costs ~15-30 µs right after a
+  sleep however little it computes). The figure also counts the sleep itself (the clock_nanosleep
+  call, absolute deadline, ~30-35 µs of kernel CPU per period on these VMs) and the spin of the last
+  ``SPIN_NS`` before the deadline (p50 ~7-9 µs: the wake-up is usually late by most of it). Spinning
+  longer before the work (50 µs to 1 ms, measured) does not lower the work's post-wake cost: a
+  compute-only loop is only ~20 % slower after a sleep, so it is the caches, not the clock.
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
