@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from test_sim_physics import enter_command_mode, run, torque_mode
 
+from anycontact.common.robot_params import load_robot_params
 from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
 from anycontact.hal.sim.human import (
     HAND_RADIUS,
@@ -182,14 +183,19 @@ def _link_distances(params, emu: LwrEmulator, p_world: np.ndarray) -> dict[int, 
     return out
 
 
-def test_every_shipped_scenario_touches_only_its_link_at_the_start_pose(params):
-    """Validated at load (the emulator's default q0): the hand >= 1 cm from every other link."""
+def test_every_shipped_scenario_touches_only_its_link_at_the_start_pose():
+    """Validated at load (the emulator's default q0) on the robot the scenario was placed for: the
+    hand >= 1 cm from every other link."""
+    robots = set()
     for name in available_scenarios():
+        params = load_robot_params(load_scenario(name).robot)
+        robots.add(params.name)
         sc = load_scenario(name, params)  # raises ScenarioGeometryError if a contact is ambiguous
         assert sc.geometry == "strict", name
         for c in check_scenario(sc, params, link_poses_at(params, params.home_q)):
             assert not c.problems(), (name, c.problems())
             assert c.human_other >= OTHER_LINK_CLEARANCE and abs(c.hand_own) < 1e-3, (name, c)
+    assert robots == {"lwr4", "iiwa7"}
 
 
 @pytest.mark.parametrize("name", ["single_push_link5", "paper_force_control_links_3_5_6"])

@@ -155,16 +155,20 @@ class Scenario:
     ``VirtualHuman.geometry_problems`` (for force-only uses where nobody looks at the hand),
     "off" skips the check. Scenario files default to "strict"; scenarios built in code
     (:meth:`from_dict`) to "warn" unless the document says otherwise.
+
+    ``robot``: the robot (parameter-file name, ``common/robots/<robot>.toml``) whose geometry the
+    contacts were placed on — where a hand touches only its link depends on the arm's capsules.
     """
 
     name: str
     description: str = ""
     contacts: tuple[ContactSpec, ...] = field(default_factory=tuple)
     geometry: str = "strict"
+    robot: str = "lwr4"
 
     @classmethod
     def from_dict(cls, d: dict, name: str = "", default_geometry: str = "warn") -> Scenario:
-        unknown = set(d) - {"name", "description", "contact", "geometry"}
+        unknown = set(d) - {"name", "description", "contact", "geometry", "robot"}
         if unknown:
             raise ValueError(f"scenario: unknown keys {sorted(unknown)}")
         geometry = str(d.get("geometry", default_geometry))
@@ -176,6 +180,7 @@ class Scenario:
             description=str(d.get("description", "")),
             contacts=contacts,
             geometry=geometry,
+            robot=str(d.get("robot", "lwr4")),
         )
 
 
