@@ -24,7 +24,12 @@ Pacing:
   missing too (``answered_after_physics``). Only answers later than that are misses (``missed``;
   arriving still later they are counted ``late_cmd`` and dropped). If the emulator itself falls
   more than one period behind, the schedule is shifted (counted in ``overruns``), never caught
-  up with a burst.
+  up with a burst; an MSR that left more than ``LATE_SEND_FRACTION`` T after its deadline
+  re-anchors the schedule on its actual send (``late_sends``), and a wait for the answer from which
+  this process woke up that late (the host did not run it) stops the KRC's clock for as long and
+  goes on waiting (``stalls``): the emulator's own lateness is never charged to the remote. (Measured
+  on the stack: whole-host stalls of 10-45 ms — the kernel's RT throttling, the VM — froze the KRC
+  and the remote alike, and the KRC counted three misses in a row and left command mode.)
 * ``lockstep``: MSR_{k+1} leaves as soon as MSR_k's answer has arrived and the period is
   integrated; the answer is given the fixed ``lockstep_latency_s`` (so the KRC's quality does not
   depend on host load and runs are reproducible). No answer within ``lockstep_timeout_s`` = miss.
@@ -72,6 +77,11 @@ RING = 1 << 16  # samples kept for the timing statistics
 STEP_MARGIN_NS = 300_000  # kept free before a deadline on top of the physics cost (at most 0.1 T)
 STEP_WINDOW = 100  # step costs the physics reserve is estimated from
 SPIN_NS = 200_000  # busy-wait the last 0.2 ms before an MSR deadline (select wakes up coarsely)
+#: realtime: an MSR sent later than this fraction of the period after its deadline re-anchors the
+#: schedule on the actual send (counted ``late_sends``). Measured without it (natural-inertia on the
+#: stack, load 7-9): a KRC miss whose MSR left 2.6 ms late had 0.86 ms of answer window left, and
+#: three such misses in a row (the remote answering in 2.5-3.4 ms) dropped the KRC to monitor mode
+LATE_SEND_FRACTION = 0.1
 
 
 @dataclass
@@ -136,6 +146,8 @@ class KrcUdpLink:
             "unexpected_cmd": 0,  # CMD answering an MSR never sent (future/unknown seq)
             "foreign_cmd": 0,  # valid CMD from another address than the remote's
             "overruns": 0,  # realtime: schedule shifted because the emulator was > 1 period late
+            "late_sends": 0,  # realtime: MSR sent > LATE_SEND_FRACTION T late, the period re-anchored on it
+            "stalls": 0,  # realtime: answer waits this process woke from that late, the clock stopped as long
             "restarts": 0,
             "socket_errors": 0,
         }
@@ -151,6 +163,8 @@ class KrcUdpLink:
         #: realtime: time kept free before the next deadline for the physics of the period
         self._margin_ns = min(STEP_MARGIN_NS, self.period_ns // 10)
         self.step_reserve_ns = self._margin_ns
+        self._late_send_ns = int(LATE_SEND_FRACTION * self.period_ns)
+        self._stalled_ns = 0  # realtime: how much later than asked this process woke in the current wait
 
     # ------------------------------------------------------------------ socket
     def open(self, any_port: bool = False) -> None:
@@ -198,12 +212,30 @@ class KrcUdpLink:
                 while time.monotonic_ns() < deadline_ns:
                     pass
             sent_ns = self._send_msr(deadline_ns)
+            if not lockstep and sent_ns - deadline_ns > self._late_send_ns:
+                # the emulator itself sent late (its own physics or the host): re-anchor the period on
+                # the actual send, so the remote keeps its whole answer window (a real KRC never
+                # sends late; charging its lateness to the remote dropped command mode, see below)
+                shift = sent_ns - deadline_ns
+                t0 += shift
+                deadline_ns = sent_ns
+                self.counters["late_sends"] += 1
             if lockstep:
                 answer_deadline = sent_ns + int(self.config.lockstep_timeout_s * 1e9)
             else:
                 answer_deadline = self._answer_deadline(deadline_ns)
                 self.window_ns[self.counters["msr_sent"] % RING] = answer_deadline - deadline_ns
+            self._stalled_ns = 0
+            stopped_ns = 0  # this period's KRC clock stops (the host stalled this process)
             got_ns = self._service_until(answer_deadline, self.seq)
+            while got_ns is None and not lockstep and self._stalled_ns and not self._stop.is_set():
+                # this process was not running while it waited (the host stalled it): its clock
+                # stops for as long, and the remote gets the time back (it was stalled too, or answers now)
+                t0, answer_deadline, stopped_ns = t0 + self._stalled_ns, answer_deadline + self._stalled_ns, \
+                    stopped_ns + self._stalled_ns
+                self._stalled_ns = 0
+                self.counters["stalls"] += 1
+                got_ns = self._service_until(answer_deadline, self.seq)
             t_step = time.monotonic_ns()
             if got_ns is None and lockstep:
                 self.counters["missed"] += 1
@@ -213,7 +245,12 @@ class KrcUdpLink:
                 # still comes before the next MSR is in time for FRI's statistics, not applied
                 self.emulator.step(None, None, record=False)
                 step_cost = time.monotonic_ns() - t_step
+                self._stalled_ns = 0
                 late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
+                while late_ns is None and self._stalled_ns and not self._stop.is_set():
+                    t0, stopped_ns, self._stalled_ns = t0 + self._stalled_ns, stopped_ns + self._stalled_ns, 0
+                    self.counters["stalls"] += 1
+                    late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
                 if late_ns is None:
                     self.counters["missed"] += 1
                     self.emulator.record_answer(None)
@@ -222,10 +259,10 @@ class KrcUdpLink:
                     self.counters["answered_after_physics"] += 1
                     self.rtt_ns[self._n_rtt % RING] = late_ns - sent_ns
                     self._n_rtt += 1
-                    self.emulator.record_answer((late_ns - sent_ns) * 1e-9, self._answer)
+                    self.emulator.record_answer((late_ns - sent_ns - stopped_ns) * 1e-9, self._answer)
             else:
                 self.counters["answered"] += 1
-                lat = self.config.lockstep_latency_s if lockstep else (got_ns - sent_ns) * 1e-9
+                lat = self.config.lockstep_latency_s if lockstep else (got_ns - sent_ns - stopped_ns) * 1e-9
                 self.rtt_ns[self._n_rtt % RING] = got_ns - sent_ns
                 self._n_rtt += 1
                 self.emulator.step(self._answer, lat)
@@ -310,11 +347,16 @@ class KrcUdpLink:
             for t in (self.msr_channel.next_due_ns(), self.cmd_channel.next_due_ns()):
                 if t is not None and t < wake:
                     wake = t
-            timeout = max(0.0, (wake - now) * 1e-9)
+            timeout = min(max(0.0, (wake - now) * 1e-9), 0.05)
             try:
-                readable, _, _ = select.select((sock,), (), (), min(timeout, 0.05))
+                readable, _, _ = select.select((sock,), (), (), timeout)
             except (OSError, ValueError):
                 return None
+            if not readable:  # woke up late: the host kept this process from running, for up to
+                # the whole wait (when in it the stall began is unknown: the remote is given it all back)
+                woke = time.monotonic_ns()
+                if woke - (now + int(timeout * 1e9)) > self._late_send_ns:
+                    self._stalled_ns += woke - now
             if readable:
                 self._receive_all(want_seq)
                 if self._got_ns is not None:
