@@ -228,8 +228,7 @@ def _wait_listening(port: int, timeout: float = 20.0) -> None:
 
 # --------------------------------------------------------------------------- end to end
 
-def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True,
-               receive_poll_ms: float = 5.0) -> dict[str, object]:
+def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True) -> dict[str, object]:
     robot, port, floor_port = f"bench-{uuid.uuid4().hex[:6]}", free_tcp_port(), free_tcp_port()
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -238,8 +237,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
         floor_out = Path(tmp) / "floor.json"
         rec = subprocess.Popen([sys.executable, "-m", "anycontact.services.recorder", "--robot", robot, "--listen",
                                 f"tcp/127.0.0.1:{port}", "--out", str(out), "--compression", compression,
-                                "--report-json", str(report_path), "--receive-poll-ms", str(receive_poll_ms)],
-                               cwd=child_cwd(), env=env,
+                                "--report-json", str(report_path)], cwd=child_cwd(), env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         floor = None
         gens: list[subprocess.Popen] = []
@@ -279,7 +277,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
                 if short in floor_fig["seen"]:
                     recorded.setdefault(short, set()).add(msg.sequence)
         return {
-            "seconds": seconds, "qos": qos, "compression": compression, "receive_poll_ms": receive_poll_ms,
+            "seconds": seconds, "qos": qos, "compression": compression,
             "sent": sum(sent.values()), "written": report["written"], "missing": report["missing"],
             "dropped_overflow": report["dropped_overflow"],
             "gaps_by_stream": {k.split("/", 2)[-1]: v["missing"] for k, v in report["streams"].items()},
@@ -465,8 +463,6 @@ def main(argv: list[str]) -> int:
                    help="the load's QoS: fabric (default, the live per-stream QoS) or block (every loss is ours)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="the recorder's chunk compression (default: zstd)")
-    p.add_argument("--receive-poll-ms", type=float, default=5.0,
-                   help="the recorder's batch receive interval (default: 5; 0 = one blocking receive per sample)")
     p.add_argument("--profile", help="run this deploy profile (e.g. sim) instead of the load processes")
     p.add_argument("--no-floor", action="store_true", help="skip the bare-subscriber floor measurement")
     p.add_argument("--crash", type=int, metavar="N", help="kill -9 the recorder N times under load, restart it at once")
@@ -485,7 +481,7 @@ def main(argv: list[str]) -> int:
     elif a.profile:
         figures["profile_run"] = profile_run(a.profile, a.seconds, not a.no_floor)
     else:
-        figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor, a.receive_poll_ms)
+        figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor)
     figures["host_after"] = host_context()
     print(json.dumps(figures, indent=1))
     write_report(a.out, figures)

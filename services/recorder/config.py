@@ -32,9 +32,6 @@ class RecorderConfig(ConfigStruct):
     #: samples Zenoh may hold for the recorder before its receive thread takes them (~20 s of the
     #: sim profile's traffic); only when it is full does Zenoh's receiving wait
     receive_queue: Annotated[int, msgspec.Meta(ge=100, le=1_000_000)] = 20000
-    #: [s] the receive thread takes what Zenoh's channel holds every this long, in one batch (0: one
-    #: blocking receive per sample, a thread wake-up each); the channel must hold what arrives in between
-    receive_poll_s: Annotated[float, msgspec.Meta(ge=0.0, le=0.1)] = 0.005
 
 # (no check(params, ...): validating needs nothing of the robot, and loading the robot's parameters
 # would cost a restarted recorder a second before it subscribes)

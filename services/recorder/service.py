@@ -149,7 +149,6 @@ class RecorderService:
         points_stride: int = 8,
         robot_params: str = "lwr4",
         receive_queue: int = 20000,
-        receive_poll_s: float = 0.005,
     ) -> None:
         self.zs = zs
         self.robot = robot
@@ -178,8 +177,6 @@ class RecorderService:
         self._deriver_thread: threading.Thread | None = None
         self._receiver: threading.Thread | None = None
         self.receive_queue = receive_queue
-        self.receive_poll_s = receive_poll_s
-        self._receiving = threading.Event()  # cleared to make the polling receive thread drain and end
 
     def open(self) -> None:
         """Create the file (metadata, URDF attachment) and the encoders; idempotent."""
@@ -264,9 +261,8 @@ class RecorderService:
             self._sub = self.zs.session.declare_subscriber(self.topics.everything,
                                                            zenoh.handlers.FifoChannel(self.receive_queue))
             self.receiving_after_s = process_age_s()
-            self._receiving.set()
-            target = self._receive_polled if self.receive_poll_s > 0 else self._receive
-            self._receiver = threading.Thread(target=target, args=(self._sub,), name="recorder-receive", daemon=True)
+            self._receiver = threading.Thread(target=self._receive, args=(self._sub,), name="recorder-receive",
+                                              daemon=True)
             self._receiver.start()
             self.zs.on_close(self._undeclare)
         self.open()
@@ -277,8 +273,7 @@ class RecorderService:
         self.repair_earlier_segments()
 
     def _receive(self, sub: Any) -> None:
-        """Zenoh channel -> recorder queue, one blocking receive per sample, until the subscriber is
-        undeclared (the iteration ends). ``receive_poll_s = 0``; see :meth:`_receive_polled`."""
+        """Zenoh channel -> recorder queue, until the subscriber is undeclared (the iteration ends)."""
         on_sample, recorder = self.recorder.on_sample, self.recorder
         for sample in sub:
             try:
@@ -286,31 +281,7 @@ class RecorderService:
             except Exception:
                 recorder.malformed += 1
 
-    def _receive_polled(self, sub: Any) -> None:
-        """Zenoh channel -> recorder queue in batches: wake every ``receive_poll_s`` [s], take all the
-        channel holds, sleep again. The sim profile sends the recorder ~1 200 samples/s; a blocking
-        receive per sample is ~1 200 thread wake-ups and GIL hand-overs a second, which on a 2-core VM
-        cost more than the samples themselves (see the README's recorder figures). Zenoh's channel
-        (``receive_queue`` samples, Rust side) holds what arrives in between, so nothing waits on us.
-        Ends when :meth:`_undeclare` clears ``_receiving``, after one last drain."""
-        on_sample, recorder, poll = self.recorder.on_sample, self.recorder, self.receive_poll_s
-        try_recv, receiving, sleep = sub.try_recv, self._receiving, time.sleep
-        while True:
-            running = receiving.is_set()  # read before the drain: nothing that arrived before the stop is left
-            while (sample := try_recv()) is not None:
-                try:
-                    on_sample(str(sample.key_expr), sample.payload.to_bytes())
-                except Exception:
-                    recorder.malformed += 1
-            if not running:
-                return
-            sleep(poll)
-
     def _undeclare(self) -> None:
-        if self._receiver is not None and self.receive_poll_s > 0:  # drain, then undeclare
-            self._receiving.clear()
-            self._receiver.join(5.0)
-            self._receiver = None
         if self._sub is not None:
             self._sub.undeclare()
             self._sub = None
@@ -422,7 +393,7 @@ def run(ctx: Any) -> int:
                 streams=cfg.streams, publish_status=False, run_info={"profile": self.ctx.profile.name},
                 derived=cfg.derived, scene_hz=cfg.scene_hz, tf_hz=cfg.tf_hz, points_hz=cfg.points_hz,
                 points_stride=cfg.points_stride, robot_params=self.ctx.profile.robot_params,
-                receive_queue=cfg.receive_queue, receive_poll_s=cfg.receive_poll_s,
+                receive_queue=cfg.receive_queue,
             )
             log.info(self.svc.prioritise_receiving(cfg.receive_rt_priority))
             self.svc.start()
@@ -469,9 +440,6 @@ def main(argv: list[str] | None = None) -> int:
                    help="record only the streams, none of the viewing channels (transforms, scene, calibration ...)")
     p.add_argument("--receive-rt-priority", type=int, default=10,
                    help="SCHED_FIFO priority of the Zenoh receive threads when permitted (default 10; 0 = none)")
-    p.add_argument("--receive-poll-ms", type=float, default=5.0,
-                   help="take Zenoh's samples in batches every this many ms (default 5; 0 = one blocking "
-                        "receive per sample)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--report-json", help="also write the final report as JSON here")
     a = p.parse_args(argv)
@@ -483,7 +451,6 @@ def main(argv: list[str] | None = None) -> int:
         svc = RecorderService(
             zs, a.robot, path, compression=a.compression, flush_interval_s=a.flush_interval,
             streams=a.streams.split(",") if a.streams else None, scene_hz=a.scene_hz, derived=not a.no_derived,
-            receive_poll_s=a.receive_poll_ms / 1000.0,
         )
         print(svc.prioritise_receiving(a.receive_rt_priority), file=sys.stderr, flush=True)
         report = svc.run_until(zs.stop, a.duration)
