@@ -170,3 +170,18 @@ def test_static_force_after_a_command_mode_loss_is_not_judged() -> None:
     assert not s["passed"] and s["krc_command_lost_cycles"] == 40 and s["undisturbed_share"] == 0.0
     s = _static_force(rec, 1.9, 15.0, since=0.8)  # a loss before this contact began: judged as usual
     assert s["passed"] and s["krc_command_lost_cycles"] == 0
+
+
+def test_an_earlier_run_in_the_same_out_directory_is_kept_not_overwritten(tmp_path):
+    """Re-running an experiment into the same --out: the earlier run directory (its recording)
+    moves aside under its own time, the new run gets an empty run/ (the recorder never overwrites)."""
+    from anycontact.experiments.stack import keep_earlier_run
+
+    run = tmp_path / "run"
+    assert keep_earlier_run(run) == run and not run.exists()  # first run: nothing to keep
+    for n in (1, 2):
+        run.mkdir()
+        (run / "recording.mcap").write_bytes(b"run %d" % n)
+        assert keep_earlier_run(run) == run and not run.exists()
+    kept = sorted(p for p in tmp_path.iterdir() if p.name.startswith("run-"))
+    assert [(p / "recording.mcap").read_bytes() for p in kept] == [b"run 1", b"run 2"]

@@ -82,6 +82,7 @@ import copy
 import time
 import uuid
 from collections.abc import Callable
+from datetime import datetime, timezone
 from pathlib import Path
 
 import msgspec
@@ -165,11 +166,25 @@ def sim_profile_for(robot: str) -> str:
     raise ValueError(f"no simulated profile for robot {robot!r} (profiles {SIM_PROFILES})")
 
 
+def keep_earlier_run(run_dir: Path) -> Path:
+    """``run_dir`` ready for a new run: an earlier run's directory there (an experiment re-run into
+    the same ``--out``) is renamed ``run-<its UTC time>`` beside it, never overwritten (the recorder
+    refuses an existing file)."""
+    if (run_dir / "recording.mcap").exists():
+        stamp = datetime.fromtimestamp((run_dir / "recording.mcap").stat().st_mtime, timezone.utc)
+        kept = run_dir.with_name(f"{run_dir.name}-{stamp:%Y%m%dT%H%M%SZ}")
+        n = 2
+        while kept.exists():
+            kept, n = run_dir.with_name(f"{run_dir.name}-{stamp:%Y%m%dT%H%M%SZ}-{n}"), n + 1
+        run_dir.rename(kept)
+    return run_dir
+
+
 def _profile(exp: Experiment, out: Path, scenario: Path, controller_cfg: dict, safety: dict, perception: bool,
              pacing: str, params: RobotParams | None = None):
     prof = copy.deepcopy(load_profile(sim_profile_for(params.name if params is not None else "lwr4")))
     prof.robot = f"exp-{exp.name}-{uuid.uuid4().hex[:6]}"
-    prof.run_dir = (out / "run").resolve()
+    prof.run_dir = keep_earlier_run((out / "run").resolve())
     off = ["monitor"] + ([] if perception else ["camera", "perception"])
     for name in off:
         if name in prof.services:
