@@ -22,8 +22,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
+from anycontact.common.robot_params import load_robot_params
 from anycontact.evaluation import localisation as ev
-from anycontact.hal.sim.human import available_scenarios
+from anycontact.hal.sim.human import available_scenarios, load_scenario
 
 pytestmark = pytest.mark.slow
 
@@ -35,7 +36,8 @@ def test_every_shipped_scenario_is_covered() -> None:
 
 
 @pytest.mark.parametrize("name", available_scenarios())
-def test_localisation_over_shipped_scenario(params, name: str) -> None:
+def test_localisation_over_shipped_scenario(name: str) -> None:
+    params = load_robot_params(load_scenario(name).robot)  # on the robot the scenario was placed for
     s = ev.evaluate_scenarios(params, [name], frame_period_s=FRAME_PERIOD_S, seed=5)[name]
     row = ev.scenario_row(s)
     print("\n" + ev.format_scenario_table({name: row}))

@@ -253,7 +253,7 @@ def main(argv: list[str]) -> int:
         result["render"] = bench_render(params, args.render_frames)
         result["agreement"] = bench_agreement(params)
         result["latency"], result["accuracy"] = bench_localiser(params, args.cases, args.repeats)
-    names = available_scenarios() if args.scenarios == "all" else [n for n in args.scenarios.split(",") if n]
+    names = available_scenarios(params.name) if args.scenarios == "all" else [n for n in args.scenarios.split(",") if n]
     if names:
         result["scenarios"] = bench_scenarios(params, names, args.scenario_frame_period)
     if not args.no_zenoh and not args.scenarios_only:

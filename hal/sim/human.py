@@ -207,8 +207,10 @@ def load_scenario(name_or_path: str | Path, params: RobotParams | None = None, q
     return sc
 
 
-def available_scenarios() -> list[str]:
-    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+def available_scenarios(robot: str | None = None) -> list[str]:
+    """The shipped scenarios' names; with ``robot`` only those placed on that robot (``Scenario.robot``)."""
+    names = sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+    return names if robot is None else [n for n in names if load_scenario(n).robot == robot]
 
 
 def _quat_z_to(v: np.ndarray) -> np.ndarray:
