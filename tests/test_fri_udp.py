@@ -164,7 +164,12 @@ def test_realtime_5ms_command_mode_clean(remote, tmp_path):
                                  stop_at=2200)
     tr = trace.arrays()
     n = len(tr["state"])
-    assert n == cycles
+    # every MSR reached the loop, or was skipped as stale because a newer one was already queued
+    # (a machine stall of a period or more; the remote answers the newest): few, and counted
+    # (also at the start: MSRs queued while the test process loads its compiled code). Each skip is
+    # an answer the KRC did not get, so it is bounded by the KRC's miss budget below
+    skipped = remote.faults["msr_skipped"]
+    assert n + skipped == cycles and skipped <= (0.02 if STRICT else 0.05) * cycles, remote.faults
     in_cmd = tr["state"] == FriState.CMD
     # command mode reached after the KRL program's quality hold, and left on request
     first_cmd = int(np.argmax(in_cmd))
@@ -173,8 +178,8 @@ def test_realtime_5ms_command_mode_clean(remote, tmp_path):
     assert not in_cmd[2220:].any(), "friStop did not bring the KRC back to monitor mode"
     assert tr["phase"][-1] == KrlPhase.MONITOR and tr["error"][-1] == KrlError.NONE
     assert remote.faults["fell_back"] == 0
-    # the remote answered every measurement exactly once, and nothing was lost on loopback
-    assert remote.received == remote.answered == cycles == report["counters"]["msr_sent"]
+    # the remote answered every measurement it took exactly once, and nothing was lost on loopback
+    assert remote.received == remote.answered == cycles - skipped and report["counters"]["msr_sent"] == cycles
     f = remote.faults
     assert f["seq_jump"] == f["msr_stale"] == f["unanswered"] == f["send_without_msr"] == 0
     # KRC side: every period answered in time, quality PERFECT while commanding (margin: a
@@ -182,6 +187,7 @@ def test_realtime_5ms_command_mode_clean(remote, tmp_path):
     c = report["counters"]
     assert c["answered"] + c["missed"] == cycles
     assert c["missed"] <= (0.02 if STRICT else 0.05) * cycles, report
+    assert skipped <= c["missed"], (skipped, c)  # a skipped MSR is one the KRC counted as missed
     assert report["rejected_cmd"] == {"wrong_size": 0, "wrong_datagram_id": 0, "wrong_packet_size": 0}
     # (one answer 2.5 ms late keeps the 100-packet jitter above the PERFECT bound, 0.05 T, for 100
     # cycles; with other test runs' SCHED_FIFO processes at higher priority on this 2-core
@@ -232,7 +238,9 @@ def test_realtime_5_percent_loss_is_reflected(remote, tmp_path):
         ]
     )  # fmt: skip
     tr = trace.arrays()
-    assert len(tr["state"]) == cycles
+    skipped = remote.faults["msr_skipped"]  # stale MSRs after a machine stall (see the clean run)
+    assert len(tr["state"]) + skipped == cycles and skipped <= (0.02 if STRICT else 0.05) * cycles, remote.faults
+    assert skipped <= report["counters"]["missed"]  # a skipped MSR is one the KRC counted as missed
     lossy = tr["t"] >= loss_from + 0.5  # the 100-packet window has filled with the lossy period
     assert lossy.sum() > 500
     cmd_faults = report["cmd_faults"]
@@ -244,8 +252,8 @@ def test_realtime_5_percent_loss_is_reflected(remote, tmp_path):
     # quality reflects it: no longer PERFECT most of the time (PERFECT needs <= 1 % misses)
     assert (tr["quality"][lossy] == FriQuality.PERFECT).mean() < 0.3
     assert tr["miss_counter"][-1] >= cmd_faults["lost"]
-    # the remote saw no damage on its side: all MSRs arrived and were answered
-    assert remote.received == remote.answered == cycles
+    # the remote saw no damage on its side: all MSRs arrived, and each it took was answered
+    assert remote.received == remote.answered == cycles - skipped
     assert remote.faults["seq_jump"] == 0
 
 
