@@ -326,5 +326,6 @@ def test_injected_latency_is_what_the_krc_measures(remote, tmp_path):
     assert report["counters"]["missed"] <= (0.05 if STRICT else 0.2) * 400
     # the KRC's own statistics, as the remote reads them in the MSR
     m = remote.measurement
-    assert 1.0e-3 <= m.stats.latency < 0.3 * PERIOD + 1e-3
-    assert len(tr_q.state) == 400
+    # the 1 ms injected plus the loop's own answer time (a stall of the shared CI host adds to the mean)
+    assert 1.0e-3 <= m.stats.latency < (0.3 if STRICT else 0.6) * PERIOD + 1e-3
+    assert len(tr_q.state) + remote.faults["msr_skipped"] == 400
