@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from anycontact.common import messages as m
 from anycontact.common import topics as tp
 from anycontact.common.lwr_model import build_pinocchio_model
+from anycontact.common.recording.mcap_log import read_log
 from anycontact.common.recording.protobuf import decode_raw_image
 from anycontact.common.scene import FORCE_SCALE_M_PER_N
 from anycontact.common.urdf import urdf_text
@@ -110,8 +111,10 @@ def test_channels_schemas_and_wall_clock_log_times(recording):
         "recorder/camera_calibration": ("foxglove.CameraCalibration", "jsonschema", "json"),
         "recorder/depth_points": ("foxglove.PointCloud", "jsonschema", "json"),
     }
-    log = [msg.log_time for _, _, msg in msgs]
-    assert log == sorted(log)  # file order is time order
+    log = sorted(msg.log_time for _, _, msg in msgs)
+    # file order: the small channels' chunk and the depth chunk of the same span overlap in time;
+    # read_log merges them back into time order (the indexed readers sort by the message indexes)
+    assert [m.log_time_ns for m in read_log(path)] == log
     assert wall0 <= log[0] and log[-1] <= wall1 + 10**9  # wall-clock ns, not the host's uptime
     assert summary.statistics.message_start_time == log[0] and summary.statistics.message_end_time == log[-1]
     assert metadata["run"]["log_time"] == "wall" and metadata["run"]["robot"] == ROBOT

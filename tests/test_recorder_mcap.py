@@ -174,7 +174,7 @@ def test_file_is_a_valid_mcap_after_every_chunk(tmp_path):
     for i in range(400):
         w.write(ch, msgspec.json.encode(Sample(seq=i, t_ns=i, q=[])), 10 + i, 0, i)
         if i % 37 == 0:
-            in_chunks = i + 1 - len(w._chunk) // 2  # what the closed chunks hold
+            in_chunks = i + 1 - w.open_messages  # what the closed chunks hold
             with open(path, "rb") as f:
                 seqs = [m.sequence for _, _, m in make_reader(f).iter_messages()]
             assert seqs == list(range(in_chunks)) and is_ended(path)
@@ -261,7 +261,7 @@ def test_a_kill_at_any_point_of_a_bulk_write_leaves_a_valid_file(tmp_path, monke
     flushed = [0]
     for i in range(120):
         w.write(ch, msgspec.json.encode(Sample(seq=i, t_ns=i, q=[0.5] * (i % 9))), 100 + i, 0, i)
-        if w.chunks_written and not w._chunk:
+        if w.chunks_written and not w.open_messages:
             flushed.append(i + 1)
     w.add_metadata("run", {"robot": "r"})
     w.close()
@@ -442,3 +442,43 @@ def test_gap_tracker_counts_missing_reordered_and_restarts():
         g2.observe("b", s)
     assert g2.streams["b"].restarts == 1 and g2.streams["b"].missing == 0
     assert g2.total_missing == 0
+
+
+def test_bulk_channels_fill_chunks_of_their_own_and_read_back_in_time_order(tmp_path):
+    """A bulk channel (depth images) gets chunks apart from the small channels, written in pairs
+    over the same span; read_log merges each pair by log time (ties in file order), the indexed
+    reader finds every message, and a file cut inside the second chunk of a pair still yields
+    the whole first one."""
+    path = tmp_path / "bulk.mcap"
+    w = McapLogWriter(path, chunk_size=20_000, flush_interval_s=3600)
+    small = w.channel("anycontact/r1/robot/state", "Sample", SCHEMA)
+    big = w.channel("anycontact/r1/camera/depth", "Img", b"", schema_encoding="", message_encoding="raw",
+                    bulk=True)
+    sent = []
+    for i in range(300):
+        t = 1_000 + 10 * (i // 2)  # pairs of equal log times
+        if i % 10 == 5:
+            w.write(big, bytes([i % 251]) * 3000, t, t, i)
+            sent.append(("depth", t, i))
+        else:
+            w.write(small, msgspec.json.encode(Sample(seq=i, t_ns=t, q=[0.1 * i])), t, t, i)
+            sent.append(("state", t, i))
+    w.close()
+    got = [(r.topic.rsplit("/", 1)[-1], r.log_time_ns, r.sequence) for r in read_log(path)]
+    assert got == sent  # time order, and messages of equal time in the order they were written
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        indexed = [(c.topic.rsplit("/", 1)[-1], m.log_time, m.sequence)
+                   for _, c, m in make_reader(f).iter_messages(log_time_order=True)]
+    assert sorted(indexed) == sorted(sent)
+    by_chunk = [set(ci.message_index_offsets) for ci in summary.chunk_indexes]
+    assert {small} in by_chunk and {big} in by_chunk and all(len(c) == 1 for c in by_chunk)  # never mixed
+    # cut the file inside the last bulk chunk: everything before it still comes out, in time order
+    last = max(summary.chunk_indexes, key=lambda ci: ci.chunk_start_offset)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[:last.chunk_start_offset + last.chunk_length // 2])
+    contents = LogContents()
+    partial = [(r.topic.rsplit("/", 1)[-1], r.log_time_ns, r.sequence) for r in read_log(cut, contents)]
+    assert contents.truncated_reason and partial == [s for s in sent if s in set(partial)]
+    assert len(partial) >= len(sent) - sum(1 for s in sent if s[0] == "depth") and partial == sorted(
+        partial, key=lambda s: s[1])

@@ -50,6 +50,11 @@ MAGIC = b"\x89MCAP0\r\n"
 COMPRESSIONS = ("zstd", "lz4", "none")
 #: zstd level when one is asked for (``zstd_level``); by default the writer uses :data:`ZSTD_DEPTH_PARAMS`
 ZSTD_LEVEL = 1
+#: zstd level of the chunks of the small (JSON) channels when none is asked for. Measured on a
+#: 38.4 s demo recording (13.7 MB of compressed JSON, 0.2 s chunks): level 1 12.9 MB in 0.17 s of
+#: CPU, :data:`ZSTD_DEPTH_PARAMS` 13.7 MB in 0.29 s, level 3 13.7 MB, level 6 13.2 MB in 1.0 s,
+#: level 9 13.1 MB in 1.3 s.
+ZSTD_SMALL_LEVEL = 1
 #: zstd parameters of the default chunk compression, chosen by measurement on recorded kinect-sim
 #: 640x480 depth frames (16-bit mm at the Kinect's disparity quantisation, 37 % zero pixels) in
 #: chunks of 6 frames, on this project's 2-core host: level 1 (fast strategy, window 2^19) 80.3 kB
@@ -99,6 +104,22 @@ OP_PAD = 0xAC
 RESERVE_BYTES = 16 << 20
 
 
+class _OpenChunk:
+    """The chunk one group of channels is filling: its records (message headers and payload
+    buffers, joined only when the chunk is written), their length, log-time range, the
+    per-channel message index (channel -> flat [log time, offset in the chunk, ...]) and the
+    group's compressor."""
+
+    __slots__ = ("compress", "end", "index", "length", "parts", "start")
+
+    def __init__(self, compress: ChunkCompressor) -> None:
+        self.parts: list[bytes | memoryview] = []
+        self.length = 0
+        self.start = self.end = 0
+        self.index: dict[int, list[int]] = {}
+        self.compress = compress
+
+
 class ChunkCompressor:
     """``compression`` (``zstd``, ``lz4``, ``none``) as a bytes -> bytes call; zstd with
     :data:`ZSTD_DEPTH_PARAMS` when ``level`` is None; every frame carries its content checksum."""
@@ -142,10 +163,19 @@ class McapLogWriter:
     one writer thread owns it (the recorder's). ``path`` is created; an existing file is refused
     (a recording is never overwritten).
 
-    chunk_size: bytes of uncompressed records after which a chunk is closed.
-    flush_interval_s: a non-empty chunk older than this is closed and written on the next
+    Two chunk streams: the channels registered ``bulk`` (large binary images: the depth frames)
+    fill chunks of their own, every other channel shares the other one. Mixed into one chunk, each
+    614 kB depth frame pushed the JSON messages before it out of the compressor's 512 kB window
+    (and the JSON lowered the depth's compression): kept apart, a 38.4 s demo recording shrinks by
+    ~2.4 MB of its ~104 MB. Both chunks are written together (the small one first), so they cover
+    the same span of log time and the next pair starts after both: :func:`read_log` merges each
+    such pair by log time; indexed readers (Foxglove, ``mcap``'s ``log_time_order``) sort anyway.
+
+    chunk_size: bytes of uncompressed records after which a group's chunk is closed (with the other's).
+    flush_interval_s: non-empty chunks older than this are closed and written on the next
         ``write`` or ``tick``; bounds what a ``kill -9`` can lose.
-    compression: ``zstd`` (default: :data:`ZSTD_DEPTH_PARAMS`, or level ``zstd_level``), ``lz4`` or ``none``.
+    compression: ``zstd`` (default: the bulk chunks with :data:`ZSTD_DEPTH_PARAMS`, the others at
+        level :data:`ZSTD_SMALL_LEVEL`; ``zstd_level``: both at that level), ``lz4`` or ``none``.
     """
 
     def __init__(
@@ -163,6 +193,9 @@ class McapLogWriter:
         self.path = Path(path)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._compress = ChunkCompressor(compression, zstd_level)
+        self._small = _OpenChunk(ChunkCompressor(compression, ZSTD_SMALL_LEVEL if zstd_level is None else zstd_level))
+        self._bulk = _OpenChunk(self._compress)
+        self._group_of: dict[int, _OpenChunk] = {}  # channel id -> the chunk it fills
         self.chunk_size = chunk_size
         self._flush_interval_ns = int(flush_interval_s * 1e9)
         self._pos = 0  # file offset where the next records go (the padding record starts here)
@@ -173,12 +206,7 @@ class McapLogWriter:
         self._schema_records: list[bytes] = []
         self._channels: dict[str, int] = {}
         self._channel_records: list[bytes] = []
-        self._chunk: list[bytes | memoryview] = []
-        self._chunk_len = 0
-        self._chunk_start = 0
-        self._chunk_end = 0
-        self._chunk_index: dict[int, list[int]] = {}  # channel -> flat [log time, offset, ...]
-        self._pending_since_ns: int | None = None
+        self._pending_since_ns: int | None = None  # monotonic ns of the first message of the open chunks
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._attachment_indexes: list[bytes] = []
@@ -197,8 +225,9 @@ class McapLogWriter:
 
     # -- records ---------------------------------------------------------------------------------
     def channel(self, topic: str, schema_name: str, schema_data: bytes, *, schema_encoding: str = "jsonschema",
-                message_encoding: str = "json", metadata: dict[str, str] | None = None) -> int:
-        """The channel id for ``topic``, registered on first use with its schema."""
+                message_encoding: str = "json", metadata: dict[str, str] | None = None, bulk: bool = False) -> int:
+        """The channel id for ``topic``, registered on first use with its schema; ``bulk``: its
+        messages fill the chunks of the large binary channels (see the class docstring)."""
         channel_id = self._channels.get(topic)
         if channel_id is not None:
             return channel_id
@@ -211,11 +240,17 @@ class McapLogWriter:
             self._schema_records.append(rec)
             self._out.append(rec)
         channel_id = self._channels[topic] = len(self._channels) + 1
+        self._group_of[channel_id] = self._bulk if bulk else self._small
         rec = _record(OP_CHANNEL, struct.pack("<HH", channel_id, schema_id) + _str(topic) + _str(message_encoding)
                       + _map_str(metadata or {}))
         self._channel_records.append(rec)
         self._out.append(rec)
         return channel_id
+
+    @property
+    def open_messages(self) -> int:
+        """Messages in the chunks not yet written (what a ``kill -9`` now would lose)."""
+        return sum(len(flat) for g in (self._small, self._bulk) for flat in g.index.values()) // 2
 
     def has_channel(self, topic: str) -> bool:
         return topic in self._channels
@@ -225,34 +260,35 @@ class McapLogWriter:
         """Append one message (``sequence`` modulo 2**32, MCAP's field width). ``data``: the message
         bytes, or a tuple of buffers that are the message one after the other (held, not copied,
         until the chunk is written: e.g. a depth image's header, its pixels as received, its tail)."""
-        offset = self._chunk_len
+        g = self._group_of[channel_id]
+        offset = g.length
         if type(data) is tuple:
             n = sum(map(len, data))
-            self._chunk.append(_MESSAGE_HEAD.pack(OP_MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF,
-                                                  log_time_ns, publish_time_ns))
-            self._chunk += data
+            g.parts.append(_MESSAGE_HEAD.pack(OP_MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF,
+                                              log_time_ns, publish_time_ns))
+            g.parts += data
         else:
             n = len(data)
-            self._chunk.append(_MESSAGE_HEAD.pack(OP_MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF,
-                                                  log_time_ns, publish_time_ns))
-            self._chunk.append(data)
-        self._chunk_len = offset + 31 + n
-        idx = self._chunk_index.get(channel_id)
+            g.parts.append(_MESSAGE_HEAD.pack(OP_MESSAGE, 22 + n, channel_id, sequence & 0xFFFFFFFF,
+                                              log_time_ns, publish_time_ns))
+            g.parts.append(data)
+        g.length = offset + 31 + n
+        idx = g.index.get(channel_id)
         if idx is None:
-            idx = self._chunk_index[channel_id] = []
+            idx = g.index[channel_id] = []
         idx.append(log_time_ns)
         idx.append(offset)
         if offset == 0:
-            self._chunk_start = self._chunk_end = log_time_ns
-            self._pending_since_ns = time.monotonic_ns()
-        elif log_time_ns > self._chunk_end:
-            self._chunk_end = log_time_ns
-        elif log_time_ns < self._chunk_start:
-            self._chunk_start = log_time_ns
+            g.start = g.end = log_time_ns
+            if self._pending_since_ns is None:
+                self._pending_since_ns = time.monotonic_ns()
+        elif log_time_ns > g.end:
+            g.end = log_time_ns
+        elif log_time_ns < g.start:
+            g.start = log_time_ns
         self.messages_written += 1
         self.bytes_written += n
-        full = self._chunk_len >= self.chunk_size
-        if full or time.monotonic_ns() - self._pending_since_ns >= self._flush_interval_ns:
+        if g.length >= self.chunk_size or time.monotonic_ns() - self._pending_since_ns >= self._flush_interval_ns:
             self.flush()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -286,46 +322,50 @@ class McapLogWriter:
             self.flush()
 
     def flush(self) -> None:
-        """Write the open chunk and any waiting records; the file is a valid MCAP afterwards."""
-        self._close_chunk()
+        """Write the open chunks and any waiting records; the file is a valid MCAP afterwards."""
+        self._close_chunks()
         if self._out:
             self._append()
 
-    def _close_chunk(self) -> None:
-        if not self._chunk:
-            return
-        raw = b"".join(self._chunk)
-        data = self._compress(raw)
-        body = struct.pack("<QQQI", self._chunk_start, self._chunk_end, len(raw), 0) + _str(self._compress.name)
-        body += struct.pack("<Q", len(data))
+    def _close_chunks(self) -> None:
+        """Both groups' chunks into the waiting records, the small channels' first (see the class docstring)."""
+        for g in (self._small, self._bulk):
+            if g.parts:
+                self._close_chunk(g)
+        self._pending_since_ns = None
+
+    def _close_chunk(self, g: _OpenChunk) -> None:
+        raw = b"".join(g.parts)
+        data = g.compress(raw)
+        name = g.compress.name
+        body = struct.pack("<QQQI", g.start, g.end, len(raw), 0) + _str(name) + struct.pack("<Q", len(data))
         chunk_offset = self._pos + sum(len(b) for b in self._out)
         chunk_head = struct.pack("<BQ", OP_CHUNK, len(body) + len(data)) + body
         chunk_len = len(chunk_head) + len(data)
         index_offsets = []
         index_records = []
         at = chunk_offset + chunk_len
-        for channel_id, flat in self._chunk_index.items():
+        for channel_id, flat in g.index.items():
             rec = _record(OP_MESSAGE_INDEX, struct.pack(f"<HI{len(flat)}Q", channel_id, 8 * len(flat), *flat))
             index_offsets.append(struct.pack("<HQ", channel_id, at))
             index_records.append(rec)
             at += len(rec)
         offsets = b"".join(index_offsets)
         self._chunk_indexes.append(_record(OP_CHUNK_INDEX, struct.pack(
-            "<QQQQI", self._chunk_start, self._chunk_end, chunk_offset, chunk_len, len(offsets)) + offsets
-            + struct.pack("<Q", at - chunk_offset - chunk_len) + _str(self._compress.name)
+            "<QQQQI", g.start, g.end, chunk_offset, chunk_len, len(offsets)) + offsets
+            + struct.pack("<Q", at - chunk_offset - chunk_len) + _str(name)
             + struct.pack("<QQ", len(data), len(raw))))
         self._out += [chunk_head, data, *index_records]
         st = self._stats
-        if st.messages == 0 or self._chunk_start < st.start:
-            st.start = self._chunk_start
-        st.end = max(st.end, self._chunk_end)
-        for channel_id, flat in self._chunk_index.items():
+        if st.messages == 0 or g.start < st.start:
+            st.start = g.start
+        st.end = max(st.end, g.end)
+        for channel_id, flat in g.index.items():
             st.per_channel[channel_id] = st.per_channel.get(channel_id, 0) + len(flat) // 2
             st.messages += len(flat) // 2
-        self._chunk = []
-        self._chunk_len = 0
-        self._chunk_index = {}
-        self._pending_since_ns = None
+        g.parts = []
+        g.length = 0
+        g.index = {}
         self.chunks_written += 1
 
     # -- the file: valid whenever a kill can strike ------------------------------------------------
@@ -401,7 +441,7 @@ class McapLogWriter:
         if self.closed:
             return
         self.closed = True
-        self._close_chunk()
+        self._close_chunks()
         self._out.append(_record(OP_DATA_END, struct.pack("<I", 0)))
         summary_start = self._pos + sum(len(b) for b in self._out)
         summary, summary_offset_start = self._summary(summary_start)
@@ -451,13 +491,20 @@ class LogContents:
     chunks: int = 0
 
 
+def _log_time(m: LoggedMessage) -> int:
+    return m.log_time_ns
+
+
 def read_log(path: str | os.PathLike[str], contents: LogContents | None = None) -> Iterator[LoggedMessage]:
-    """Yield every message of an MCAP file in file order, tolerating a file cut anywhere.
+    """Yield every message of an MCAP file in log-time order, tolerating a file cut anywhere.
 
     Reads sequentially (no summary needed); each chunk is decompressed (which checks its frame
-    checksum, or its CRC when it has one). Reading stops at the first incomplete or corrupt record
-    and says why in ``contents.truncated_reason``. Pass a :class:`LogContents` to receive the
-    metadata, channels and attachments and whether the file was complete.
+    checksum, or its CRC when it has one). Chunks whose log-time ranges overlap (the writer's small
+    and bulk chunks of the same span, :class:`McapLogWriter`) are merged by log time, messages of
+    equal time in file order; otherwise messages come in file order. Reading stops at the first
+    incomplete or corrupt record (what was read before it is still yielded) and says why in
+    ``contents.truncated_reason``. Pass a :class:`LogContents` to receive the metadata, channels and
+    attachments and whether the file was complete.
     """
     from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
@@ -465,6 +512,8 @@ def read_log(path: str | os.PathLike[str], contents: LogContents | None = None) 
 
     contents = LogContents() if contents is None else contents
     schema_names: dict[int, str] = {}
+    pending: list[LoggedMessage] = []  # messages of chunks that may still overlap the next one
+    pending_end = 0  # the latest message end time of those chunks
     with open(path, "rb") as f:
         reader = StreamReader(f, emit_chunks=True, validate_crcs=False)
         records = reader.records
@@ -475,21 +524,32 @@ def read_log(path: str | os.PathLike[str], contents: LogContents | None = None) 
                 break
             except (McapError, struct.error, EOFError, ValueError, OSError, UnicodeDecodeError) as exc:
                 contents.truncated_reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                return
+                break
+            into = pending
             if isinstance(record, Chunk):
+                if pending and record.message_start_time >= pending_end:  # no overlap: the earlier ones are done
+                    pending.sort(key=_log_time)
+                    yield from pending
+                    pending.clear()
                 try:
                     inner = breakup_chunk(record, validate_crc=record.uncompressed_crc != 0)
                 except Exception as exc:  # any decompression/checksum/parse failure means a cut chunk
                     contents.truncated_reason = f"corrupt or incomplete chunk: {type(exc).__name__}: {exc}"
-                    return
+                    break
                 contents.chunks += 1
+                pending_end = max(pending_end, record.message_end_time) if pending else record.message_end_time
             else:
                 inner = [record]
+                if isinstance(record, Message):  # outside any chunk: after what the chunks before held
+                    pending.sort(key=_log_time)
+                    yield from pending
+                    pending.clear()
+                    into = []
             for rec in inner:
                 if isinstance(rec, Message):
                     topic, schema_name, encoding = contents.channels.get(rec.channel_id, ("?", "", ""))
-                    yield LoggedMessage(topic, schema_name, rec.log_time, rec.publish_time, rec.sequence, rec.data,
-                                        encoding)
+                    into.append(LoggedMessage(topic, schema_name, rec.log_time, rec.publish_time, rec.sequence,
+                                              rec.data, encoding))
                 elif isinstance(rec, Schema):
                     schema_names[rec.id] = rec.name
                     contents.schemas[rec.name] = rec.data
@@ -504,6 +564,10 @@ def read_log(path: str | os.PathLike[str], contents: LogContents | None = None) 
                     contents.complete = contents.complete or rec.summary_start != 0
                 elif isinstance(rec, DataEnd):
                     pass
+            if into is not pending:
+                yield from into
+    pending.sort(key=_log_time)
+    yield from pending
 
 
 # --------------------------------------------------------------------------- closing check and repair

@@ -63,6 +63,7 @@ class StreamSpec:
     to_record: Callable[[Any], tuple[bytes | tuple[bytes | memoryview, ...], int | None, int]]
     schema_encoding: str = "jsonschema"
     message_encoding: str = "json"
+    bulk: bool = False  # large binary records (depth images): chunks of their own (McapLogWriter.channel)
 
 
 class StreamTable:
@@ -275,7 +276,7 @@ def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAM
     if msg_type is m.DepthFrame:
         return StreamSpec(name=stream, schema_name=RAW_IMAGE_SCHEMA_NAME, schema_data=RAW_IMAGE_DESCRIPTOR,
                           decode=decode, to_record=to_record, schema_encoding="protobuf",
-                          message_encoding="protobuf")
+                          message_encoding="protobuf", bulk=True)
     return StreamSpec(name=stream, schema_name=msg_type.__name__, schema_data=schema_json(msg_type), decode=decode,
                       to_record=to_record)
 

@@ -264,7 +264,7 @@ class Recorder:
                     self._write_derived(d, log_ns)
             channel = self.writer.channel(key, spec.schema_name, spec.schema_data,
                                           schema_encoding=spec.schema_encoding,
-                                          message_encoding=spec.message_encoding)
+                                          message_encoding=spec.message_encoding, bulk=spec.bulk)
             self.writer.write(channel, data, log_ns, publish_ns or log_ns, seq)
             if not self.first_log_ns:
                 self.first_log_ns = log_ns
