@@ -4,7 +4,7 @@ Substitute one service, keep the rest: replay everything except the stream the s
 produces (``--exclude estimate``), run that service live against the replayed inputs, record or
 compare its output. Each message is rebuilt exactly from the file (same fields, bit-identical
 floats, same sequence numbers and the *recorded* monotonic stamps) and re-encoded in the wire
-format. Messages go out in file order (the recorder's arrival order across streams), paced by
+format. Messages go out in log-time order (the recorder's arrival order across streams), paced by
 their recorded arrival times divided by ``--speed``; ``--speed 0`` sends as fast as the receivers
 take them. Congestion control is BLOCK on every stream (an offline re-run must not lose input;
 a stall delays the replay, reported as ``max_late_s``); ``--qos fabric`` uses the live QoS
