@@ -138,8 +138,13 @@ class FriRemoteBackend(RobotBackend):
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> None:
+        """Bind the socket, load the compiled command check, enter real-time scheduling if asked."""
         if self._sock is not None:
             return
+        # the command check is first needed on the first command-mode cycle; loading its compiled
+        # code there (numba's cache, ~0.2 s on a slow host) made the remote skip ~45 MSRs and the KRC
+        # drop out of command mode on quality (measured: command mode held 1 cycle). Load it now
+        _finite(self._out)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind((self.bind, self.port))
