@@ -57,6 +57,7 @@ from anycontact.hal.interface import (
     Strategy,
 )
 from anycontact.hal.krl_channel import ACT_PHASE, ACT_STRATEGY, KrlPhase
+from anycontact.hal.sunrise import kernel as decode_kernel
 from anycontact.hal.sunrise import messages as mm
 from anycontact.hal.sunrise.client import SunriseSession
 from anycontact.hal.sunrise.messages import MonitoringMessage
@@ -148,7 +149,9 @@ class SunriseBackend(RobotBackend):
         self._faults = {"timeouts": 0, "foreign_sender": 0, "unsupported_command": 0, "command_mode_mismatch": 0}
 
     def open(self) -> None:
+        """Bind the socket; the compiled decoder is loaded here, not on the first message's cycle."""
         if self._sock is None:
+            decode_kernel.warm_up()
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind((self.bind, self.port))
             self._sock = s
