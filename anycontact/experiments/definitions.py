@@ -134,8 +134,16 @@ COMPATIBLE = Experiment(
     contacts=(
         # (its transient on the emulator takes ~2.5 s to settle below 0.5 N: a 4 s hold)
         _hand(3, 1.0, (1, 0, 0), depth=0.04, hold=4.0, s=0.4, **SOFT_HAND),  # s 0.4: clear of link 4
-        # link 5: pushed, held, then the hand recedes slowly (3 s) and the arm follows it
-        _hand(5, 6.5, (0.6, 0, -0.8), depth=0.04, hold=2.0, release=3.0, **SOFT_HAND),
+        # link 5: pushed, held, then the hand recedes slowly (3 s) and the arm follows it. Down and
+        # towards -X, where the arm is well conditioned (LWR 4 at q0, s 0.5: force-loop inertia
+        # Λ_d = 1/(dᵀ J_c M⁻¹ J_cᵀ d) 8.9 kg, lever arm σ_d = 1/√(dᵀ (J_c J_cᵀ)⁻¹ d) 0.70 m, still
+        # 0.68 m after following 4 cm). The earlier (0.6, 0, -0.8) pushed along J_c's weakest
+        # direction: Λ_d 54 kg (the soft-hand loop rang at ~1 Hz for seconds after any disturbance,
+        # e.g. a burst of robot fallbacks), σ_d 0.13 m (residual noise x 7.7 on F̂: 0.45 of 0.5 N in
+        # lock step), and following the hand drove σ_3 below the estimator's 7 cm: rank 2 at
+        # t = 11.5 s, F̂ 15 -> 4.7 N while the true force stayed 15 N, the law pushed, the guard
+        # tripped at 1 m/s (stack, real time).
+        _hand(5, 6.5, (-0.6, 0, -0.8), depth=0.04, hold=2.0, release=3.0, **SOFT_HAND),
         _hand(6, 13.0, (0, 0, -1), depth=0.04, hold=2.5, **SOFT_HAND),
     ),
     duration_s=17.0, third_panel="velocity", force_panel="modulus", safety=FORCE_BOX,
