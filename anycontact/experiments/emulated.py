@@ -10,14 +10,24 @@ Contact point: the emulator's true contact point (its ground truth) stands in fo
 the estimator gets it as if localised by the camera, at the control rate. The human is the
 experiment's contact list, given to the emulator's virtual human as a scenario; its times are
 shifted by the start-up time (the KRL program must reach command mode first, ``WARMUP_S``).
+
+Robot fallbacks on purpose (``fallbacks``: (experiment time [s], cycles) bursts): in those
+commanding cycles the controller's torque is replaced by exactly what the robot service sends for a
+missed deadline — :meth:`CommandGuard.fallback` with the robot parameter file's ``[fallback]`` table
+and the robot service's default hold settings (level 1 damping, level 2 joint-impedance hold from
+the ``hold_after``-th miss on), clamped like every command — and the cycles are marked in
+``Recording.fallback``, so the checks treat them as on the stack. This reproduces, lock-step and
+deterministically, what a burst of deadline misses does to a contact (the stack's real-time runs
+get such bursts from host scheduling, at random).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from anycontact.common.control.command_guard import CommandGuard
 from anycontact.common.control.gains import NOMINAL_ANSWER_LATENCY_S, ControllerConfig
 from anycontact.common.estimation.estimator import ContactPoint
 from anycontact.common.pipeline import Pipeline
@@ -40,6 +50,7 @@ def run_emulated(
     on_cycle: Callable[[int, int], None] | None = None,
     emulator_overrides: dict | None = None,
     period_s: float = 0.005,
+    fallbacks: Sequence[tuple[float, int]] = (),
 ) -> Recording:
     from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
     from anycontact.hal.sim.human import Scenario
@@ -61,6 +72,9 @@ def run_emulated(
     cmd.flags = TORQUE_MODE_FLAGS
     n = round(exp.duration_s / period_s)
     rec = Recording.allocate(n, params.n)
+    fb_guard = _robot_fallback_guard(params, period_s) if fallbacks else None
+    fb_at = _fallback_cycles(fallbacks, n, period_s)
+    misses = 0
     meas = emu.reset()
     k = -1
     while True:
@@ -86,16 +100,47 @@ def run_emulated(
         cmd.jnt_stiffness[:] = 0.0
         cmd.jnt_damping[:] = 0.0
         cmd.add_jnt_trq[:] = tau if in_cmd else 0.0
+        if fb_guard is not None and in_cmd:
+            if running and k in fb_at:  # the robot service's fallback instead of the controller's command
+                misses += 1
+                fb_guard.fallback(misses, q, pipe.inp.qd, cmd.add_jnt_trq, cmd.jnt_pos, cmd.jnt_stiffness,
+                                  cmd.jnt_damping)
+                rec.fallback[k] = True
+            elif misses:
+                misses = 0
+                fb_guard.recovered()
+            fb_guard.clamp(cmd.add_jnt_trq, cmd.jnt_pos, cmd.jnt_stiffness, cmd.jnt_damping)
         req.stamp(cmd.krl.int)
         cmd.send_seq = meas.send_seq
         meas = emu.step(cmd, ANSWER_LATENCY_S)
         if emu.state != FriState.CMD and running:
             rec.trip_reason = rec.trip_reason or f"emulator left command mode: {emu.last_stop_reason}"
     rec.counters = {**ctrl.counters, **{f"safety_{a}": b for a, b in guard.counters.items()},
-                    **{f"emulator_{a}": b for a, b in emu.counters.items()}}
+                    **{f"emulator_{a}": b for a, b in emu.counters.items()}, "fallback_cycles": int(rec.fallback.sum())}
     if guard.reason:
         rec.trip_reason = guard.reason
     return rec
+
+
+def _robot_fallback_guard(params: RobotParams, period_s: float) -> CommandGuard:
+    """The robot service's command guard with its default configuration (services/robot/config.py)."""
+    from anycontact.services.robot.config import RobotConfig
+
+    rc = RobotConfig()
+    damping, hold = rc.joint_arrays(params)
+    return CommandGuard(params, period_s, rc.producer, damping=damping, hold_stiffness=hold,
+                        hold_damping=rc.hold_damping, hold_after=rc.hold_after, hold_ramp_s=rc.hold_ramp_s)
+
+
+def _fallback_cycles(fallbacks: Sequence[tuple[float, int]], n: int, period_s: float) -> set[int]:
+    """Recording indices of the injected fallback cycles: each burst (t [s], cycles) from t on."""
+    out: set[int] = set()
+    for t, cycles in fallbacks:
+        if cycles < 1 or not 0.0 <= t < n * period_s:
+            raise ValueError(f"fallback burst ({t} s, {cycles} cycles) outside the experiment (0..{n * period_s} s)")
+        k0 = round(t / period_s)
+        out.update(range(k0, min(n, k0 + int(cycles))))
+    return out
 
 
 def _record(rec: Recording, k, t, q, pipe: Pipeline, tau, gt, ctrl, guard, config) -> None:

@@ -52,7 +52,8 @@ class Recording:
     detected: np.ndarray
     tripped: np.ndarray
     #: the robot service replaced the controller's command for this cycle with its deadline
-    #: fallback (zero added torque + joint damping); only the stack backend has such cycles
+    #: fallback (zero added torque + joint damping, then a joint-impedance hold); the stack backend's
+    #: deadline misses, or the emulator backend's injected ones (``run_emulated(fallbacks=...)``)
     fallback: np.ndarray
     #: the KRC was not in torque command mode in this cycle although the run had started in it (a
     #: controlled stop of the KRC, e.g. FRI quality UNACCEPTABLE after > 2 answers missed in a row);
