@@ -13,7 +13,14 @@ import numpy as np
 
 from anycontact.common import messages as m
 from anycontact.experiments.analysis import fit_second_order
-from anycontact.experiments.checks import FALLBACK_SETTLE_S, MIN_UNDISTURBED_SHARE, _static_force
+from anycontact.experiments.checks import (
+    BURST_CYCLES,
+    BURST_SETTLE_S,
+    FALLBACK_SETTLE_S,
+    MIN_UNDISTURBED_SHARE,
+    _burst_lengths,
+    _static_force,
+)
 from anycontact.experiments.inprocess import Recording
 from anycontact.experiments.timing import timing_report
 
@@ -55,6 +62,39 @@ def test_a_law_error_outside_the_settle_time_still_fails() -> None:
     rec = _rec()
     _kick(rec, 250)
     rec.F_hat[250 + round(FALLBACK_SETTLE_S / DT) + 5, 1] = 15.8  # after the settle time: the law's
+    s = _static_force(rec, 1.9, 15.0)
+    assert not s["passed"] and s["max_abs_err_hat_N"] >= 0.79
+
+
+def _burst_and_swing(rec: Recording, k: int, cycles: int, swing_at_s: float) -> None:
+    """``cycles`` fallbacks from cycle k, then a 0.8 N swing of the force loop ``swing_at_s`` after the last."""
+    rec.fallback[k : k + cycles] = True
+    rec.F_hat[k + cycles - 1 + round(swing_at_s / DT), 1] = 15.8
+
+
+def test_burst_lengths() -> None:
+    fb = np.zeros(20, dtype=bool)
+    fb[[2, 5, 6, 7, 10, 11]] = True
+    assert _burst_lengths(fb).tolist() == [1, 3, 3, 3, 2, 2]
+    assert _burst_lengths(np.zeros(5, dtype=bool)).size == 0
+
+
+def test_after_a_burst_the_force_loops_transient_is_left_out_for_longer() -> None:
+    swing = 0.5 * (FALLBACK_SETTLE_S + BURST_SETTLE_S)  # later than a single miss's settle, inside a burst's
+    rec = _rec()
+    _burst_and_swing(rec, 240, BURST_CYCLES + 3, swing)
+    s = _static_force(rec, 1.9, 15.0)
+    assert s["passed"] and s["max_abs_err_hat_all_N"] >= 0.79
+    assert s["excluded_after_fallback"] == BURST_CYCLES + 3 - 1 + round(BURST_SETTLE_S / DT)
+    # the same swing after fewer than BURST_CYCLES fallbacks is the law's: it fails
+    rec = _rec()
+    _burst_and_swing(rec, 240, BURST_CYCLES - 1, swing)
+    assert not _static_force(rec, 1.9, 15.0)["passed"]
+
+
+def test_a_law_error_after_a_bursts_settle_time_still_fails() -> None:
+    rec = _rec()
+    _burst_and_swing(rec, 240, 2 * BURST_CYCLES, BURST_SETTLE_S + 5 * DT)
     s = _static_force(rec, 1.9, 15.0)
     assert not s["passed"] and s["max_abs_err_hat_N"] >= 0.79
 

@@ -14,6 +14,7 @@ from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
 from anycontact.experiments.analysis import eq13, fit_second_order, rel_err
 from anycontact.experiments.definitions import Experiment, contact_windows
+from anycontact.services.robot.config import RobotConfig
 
 
 def _idx(rec, t0: float, t1: float) -> np.ndarray:
@@ -117,23 +118,52 @@ def check_modified(exp: Experiment, rec, params: RobotParams) -> dict[str, Any]:
 #: hand, up to 0.45-0.5 N at 70-90 ms; measured on force-drift, 8 single misses). 0.1 s = 5
 #: estimator time constants.
 FALLBACK_SETTLE_S = 0.1
+#: a run of at least this many consecutive robot-fallback cycles is a *burst*: from the robot service's
+#: ``hold_after``-th miss on (services/robot/config.py, default 3) its level-2 fallback holds the arm in
+#: joint impedance at the KRC, so for that time the contact is the robot's hold, not the law's
+BURST_CYCLES = RobotConfig().hold_after
+#: after a burst the static-force windows leave out this long [s] instead of FALLBACK_SETTLE_S: the
+#: force law re-acquires a contact it did not control for the burst, and what follows is its own
+#: closed-loop transient — the same a real LWR would show after its controller was absent that long.
+#: Measured with the robot service's fallback injected on the emulator (lock-step, deterministic,
+#: ``run_emulated(fallbacks=...)``): |F̂ − 15| back inside 0.5 N 0.09 / 0.145 / 0.275 s (links 5 / 6 / 3
+#: of V-D) after a 6-cycle burst's end; without a burst the same windows are at 0.09-0.24 N. A burst
+#: of 11 cycles took link 3 0.68 s: longer bursts still fail (and MIN_UNDISTURBED_SHARE still holds)
+BURST_SETTLE_S = 0.3
 #: the static bound is judged on the undisturbed cycles only if they are at least this share of the
 #: window (0.5 s of the 1 s window); more disturbance than that fails the check: the loop did not
 #: run as designed long enough to say anything about the law
 MIN_UNDISTURBED_SHARE = 0.5
 
 
-def _disturbed(rec, i: np.ndarray, settle_s: float = FALLBACK_SETTLE_S, since: float | None = None) -> np.ndarray:
-    """Mask over the cycles ``i``: a robot-fallback cycle or less than ``settle_s`` after one; with
-    ``since`` (the contact's start [s]) also every cycle after a KRC command-mode loss (stack only)
-    at or after ``since`` (:func:`_after_command_loss`)."""
+def _burst_lengths(fallback: np.ndarray) -> np.ndarray:
+    """Per fallback cycle (in the order of ``np.flatnonzero(fallback)``): the length of the run of
+    consecutive fallback cycles it belongs to."""
+    j = np.flatnonzero(fallback)
+    if not j.size:
+        return np.zeros(0, dtype=int)
+    starts = np.flatnonzero(np.diff(j, prepend=j[0] - 2) != 1)  # first index of every run
+    lengths = np.diff(np.append(starts, j.size))
+    return np.repeat(lengths, lengths)
+
+
+def _disturbed(rec, i: np.ndarray, settle_s: float = FALLBACK_SETTLE_S, since: float | None = None,
+               burst_settle_s: float | None = None) -> np.ndarray:
+    """Mask over the cycles ``i``: a robot-fallback cycle or less than ``settle_s`` after one
+    (``burst_settle_s`` instead after a burst of at least BURST_CYCLES consecutive ones, when given);
+    with ``since`` (the contact's start [s]) also every cycle after a KRC command-mode loss (stack
+    only) at or after ``since`` (:func:`_after_command_loss`)."""
     out = np.zeros(len(i), dtype=bool) if since is None else _after_command_loss(rec, i, since)
     fb_t = rec.t[np.flatnonzero(rec.fallback)]
     if not fb_t.size:
         return out
+    settle = np.full(fb_t.size, settle_s)
+    if burst_settle_s is not None:
+        settle[_burst_lengths(rec.fallback) >= BURST_CYCLES] = max(settle_s, burst_settle_s)
     t = rec.t[i]
     k = np.searchsorted(fb_t, t + 1e-9, side="right") - 1  # latest fallback at or before each cycle
-    return out | ((k >= 0) & (t - fb_t[np.maximum(k, 0)] < settle_s))
+    kk = np.maximum(k, 0)
+    return out | ((k >= 0) & (t - fb_t[kk] < settle[kk]))
 
 
 def _after_command_loss(rec, i: np.ndarray, since: float) -> np.ndarray:
@@ -162,14 +192,15 @@ def _static_force(rec, t_hold: float, target: float, span: float = 1.0, tol: flo
     """|F| against ``target`` over the last ``span`` s of a hold: the paper's static contact.
 
     The bound ``tol`` is judged on the cycles the controller's law commanded, excluding the
-    FALLBACK_SETTLE_S after each robot-fallback cycle (a fabric deadline miss, counted and reported
+    FALLBACK_SETTLE_S after each robot-fallback cycle (BURST_SETTLE_S after a burst of BURST_CYCLES
+    or more in a row; a fabric deadline miss, counted and reported
     here and in summary.json ``timing``) and every cycle after a KRC command-mode loss since the
     contact's start ``since``; the maximum over all cycles is reported as well
     (``max_abs_err_hat_all_N``). Without fallbacks (rigid, emulator) both are the same."""
     i = _idx(rec, t_hold - span, t_hold)
     fh = np.linalg.norm(rec.F_hat[i], axis=1)
     ft = np.linalg.norm(rec.F_true[i], axis=1)
-    dist = _disturbed(rec, i, since=since)
+    dist = _disturbed(rec, i, since=since, burst_settle_s=BURST_SETTLE_S)
     keep = ~dist
     share = float(keep.mean()) if i.size else 0.0
     err_h = np.abs(fh - target)
