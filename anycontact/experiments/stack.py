@@ -41,31 +41,45 @@ damper (~0.6 N, ~1.2 N on F̂ one cycle later). The misses are not one hop's: ev
 blamed in turn (the host descheduling whichever process runs), 0.1-0.5 % of the cycles on a quiet
 host, up to 5 % and in bursts of 10-40 within a second while other stacks run on the 2 cores.
 The checks therefore judge the law on the cycles it commanded (anycontact/experiments/checks.py:
-0.1 s after each fallback left out of the static-force windows, 0.3 s of the V-A window, the kick's
-samples left out of the V-B fit; at least half of each window undisturbed, else the check fails)
-and report the raw figures beside them.
+0.1 s after each fallback left out of the static-force windows, 0.3 s after a burst of >= 3, 0.3 s
+of the V-A window, the kick's samples left out of the V-B fit; at least half of each window
+undisturbed, else the check fails) and report the raw figures beside them.
 
-Status (2-core shared host, lock-step, ground-truth point, after merging main's direct command
-send; ``anycontact experiment <name> --backend stack``, 4 rounds of the four at load average
-2.4-7.6, the last after merging main's perception/KRC changes): 16 of 16 checks passed —
-V-A 0.3-0.4 / 2.2-2.4 / 3.4 %; V-B ω_n/ζ x 7.5-9.2 / 6.1-6.9 %, y 0.1-0.4 / 0.2-0.5 %,
-z 6.9-10.0 / 1.2-3.5 % (ω_n is 7.5 % low on x and z on the in-process
-emulator too: V-B's margin is thin, z reached 9.99 % once); V-C static 0.10-0.41 N, |v_y|
-1.04 m/s, guard at 6.145 s 0.106 m inside the box; V-D static 0.13-0.45 N (link 5 0.44-0.45 N:
-thin; link 3 0.31-0.44 N), followed 38.5 of 40 mm, 3 releases, no trip. Deadline misses 0-35 per
-run (0-1.2 %), end-to-end p50 1.6-2.2 ms. tests/test_experiments_stack.py passed 7 of 7 with this code. Before
-(the relay in this process, main's robot loop): 2 of 3 per check, failures from bursts of 10-40
-misses while other engineers' stacks ran and from the relay stalling. Under such load it still fails.
+Status (2-core shared host, lock-step, ground-truth point, after merging main's direct command send;
+``anycontact experiment <name> --backend stack``, 4 rounds of the four at load average 2.4-7.6, the
+last after merging main's perception/KRC changes): 16 of 16 checks passed — V-A 0.3-0.4 / 2.2-2.4 /
+3.4 %; V-B ω_n/ζ x 7.5-9.2 / 6.1-6.9 %, y 0.1-0.4 / 0.2-0.5 %, z 6.9-10.0 / 1.2-3.5 % (ω_n is 7.5 %
+low on x and z on the in-process emulator too: V-B's margin is thin, z reached 9.99 % once); V-C
+static 0.10-0.41 N, |v_y| 1.04 m/s, guard at 6.145 s 0.106 m inside the box; V-D static 0.13-0.45 N
+(link 5, then pushed along (0.6, 0, -0.8), 0.44-0.45 N: thin; link 3 0.31-0.44 N), followed 38.5 of
+40 mm, 3 releases, no trip. Deadline misses 0-35 per run (0-1.2 %), end-to-end p50 1.6-2.2 ms.
+tests/test_experiments_stack.py passed 7 of 7 with this code. Before (the relay in this process,
+main's robot loop): 2 of 3 per check, failures from bursts of 10-40 misses while other engineers'
+stacks ran and from the relay stalling. Under such load it still fails.
 
 Real time (``--pacing realtime``, the robot's deadline 0.55 T, ground-truth point; 3 rounds of the
 four with the KRC's late-send / stall handling and the remote's newest-MSR rule, load average 2.2-6.4,
 host one-liner 0.18-0.61 s): natural-inertia, modified-inertia, force-drift 3 of 3 (V-A 0.3 / 2.3 /
-3.4-3.5 %; V-B ω_n x 7.5-8.8 %, z 6.9-8.5 %), force-compatible 1 of 3: its soft-hand force loop
-rings for longer than FALLBACK_SETTLE_S after a burst of robot-deadline fallbacks (94 and 473 of
-3480 cycles in the failing rounds, at load 3.0 and 4.5-6.4: link 3 0.68 N 0.22-0.29 s after six
-fallbacks, link 5 0.72 N at the start of its window after eleven), and link 5 is at 0.45 N of 0.5
-in lock-step too. No KRC command-mode loss in those 12 runs; before, 1 s controlled stops in 3 of
-6 natural-inertia runs on the same day (each a re-captured x_d: 6.1-6.9 % instead of 2-3 %).
+3.4-3.5 %; V-B ω_n x 7.5-8.8 %, z 6.9-8.5 %), force-compatible 1 of 3 (94 and 473 fallbacks in the
+failing rounds; link 5 at 0.45 N of 0.5 in lock step too). Cause: V-D's link-5 push ran along J_c's
+weakest direction (lever arm 0.13 m, force-loop inertia 54 kg: ~1 Hz ringing for seconds, residual
+noise x 7.7 on F̂), and following the receding hand took σ_3 under the estimator's 7 cm (rank 2,
+F̂ 15 -> 4.7 N at t = 11.5 s with the true force at 15 N; the law pushed and the guard tripped at
+1 m/s: measured here once with only 3 fallbacks). The push is now down and towards -X (0.70 m,
+8.9 kg: anycontact/experiments/geometry.py, tests/test_experiments_geometry.py), and after a burst of
+>= 3 fallbacks (the robot's joint-impedance hold) the static windows leave out 0.3 s
+(``checks.BURST_SETTLE_S``, measured with injected fallbacks on the emulator). Since then (the
+four 4 times, force-compatible once more alone, load average 4.2-15, host 0.32-0.67 s, other
+engineers' stacks and tests running): force-compatible 4 of 5 (links 3 / 5 / 6 0.24-0.33 /
+0.09-0.18 / 0.13-0.23 N, 6-15 fallbacks per run, no trip; the 5th at load 7.3-15: 351 fallbacks,
+every pipeline hop 1.5-2x its usual time, e2e p99 2.9 ms > the 2.75 ms deadline, 8-34 % of each
+window undisturbed: fails MIN_UNDISTURBED_SHARE), force-drift 4 of 4, modified-inertia 3 of 4,
+natural-inertia 2 of 4. The losses: one round lost KRC command mode in both impedance experiments —
+the robot service received no measurement for 45-54 ms while the emulated KRC kept sending (ground
+truth continuous, 9 MSRs unanswered, FRI quality 3 -> 0), which a real KRC also answers with a
+controlled stop (consistent with the kernel's RT throttling, sched_rt_runtime_us 950000 per
+1000000, logged on this host); in another, six scattered fallbacks left 23 % of V-A's link-4 window
+outside IMPEDANCE_SETTLE_S (1.4 % error, fails MIN_UNDISTURBED_SHARE).
 
 With perception (``--contact-point perception``; camera + perception SCHED_FIFO 50; measured with a
 30 s warm-up, before the barrier):
