@@ -69,17 +69,18 @@ F̂ 15 -> 4.7 N at t = 11.5 s with the true force at 15 N; the law pushed and th
 8.9 kg: anycontact/experiments/geometry.py, tests/test_experiments_geometry.py), and after a burst of
 >= 3 fallbacks (the robot's joint-impedance hold) the static windows leave out 0.3 s
 (``checks.BURST_SETTLE_S``, measured with injected fallbacks on the emulator). Since then (the
-four 4 times, force-compatible once more alone, load average 4.2-15, host 0.32-0.67 s, other
-engineers' stacks and tests running): force-compatible 4 of 5 (links 3 / 5 / 6 0.24-0.33 /
-0.09-0.18 / 0.13-0.23 N, 6-15 fallbacks per run, no trip; the 5th at load 7.3-15: 351 fallbacks,
-every pipeline hop 1.5-2x its usual time, e2e p99 2.9 ms > the 2.75 ms deadline, 8-34 % of each
-window undisturbed: fails MIN_UNDISTURBED_SHARE), force-drift 4 of 4, modified-inertia 3 of 4,
-natural-inertia 2 of 4. The losses: one round lost KRC command mode in both impedance experiments —
-the robot service received no measurement for 45-54 ms while the emulated KRC kept sending (ground
-truth continuous, 9 MSRs unanswered, FRI quality 3 -> 0), which a real KRC also answers with a
-controlled stop (consistent with the kernel's RT throttling, sched_rt_runtime_us 950000 per
-1000000, logged on this host); in another, six scattered fallbacks left 23 % of V-A's link-4 window
-outside IMPEDANCE_SETTLE_S (1.4 % error, fails MIN_UNDISTURBED_SHARE).
+four 6 times, force-compatible once more alone, load average 4.2-15, host 0.21-2.6 s, other
+engineers' stacks and tests running): force-compatible 5 of 6 run (links 3 / 5 / 6 0.24-0.33 /
+0.09-0.18 / 0.13-0.23 N, 4-15 fallbacks per run, no trip; the failure at load 7.3-15: 351
+fallbacks, every pipeline hop 1.5-2x its usual time, e2e p99 2.9 ms > the 2.75 ms deadline, 8-34 %
+of each window undisturbed: fails MIN_UNDISTURBED_SHARE; a 7th did not start at load 13: the sim
+bridge not alive after its 30 s start timeout), force-drift 6 of 6, modified-inertia 4 of 6,
+natural-inertia 3 of 6. The impedance experiments' losses: in two rounds the KRC left command mode
+— the robot service received no measurement for 20-55 ms while the emulated KRC kept sending
+(ground truth continuous, up to 9 MSRs unanswered, FRI quality 3 -> 0), which a real KRC also
+answers with a controlled stop (consistent with the kernel's RT throttling, sched_rt_runtime_us
+950000 per 1000000, logged on this host); in another, six scattered fallbacks left 23 % of V-A's
+link-4 window outside IMPEDANCE_SETTLE_S (1.4 % error, fails MIN_UNDISTURBED_SHARE).
 
 With perception (``--contact-point perception``; camera + perception SCHED_FIFO 50; measured with a
 30 s warm-up, before the barrier):
