@@ -56,6 +56,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from anycontact.common.array_table import AddressTable
 from anycontact.common.config import ConfigStruct, NonNegFloat, PosFloat, convert_config
 from anycontact.common.estimation import kernels as kern
 from anycontact.common.estimation.contact_force import ForceConfig, estimate_contact_forces
@@ -220,6 +221,32 @@ class ContactEstimator:
             self._vel = (vel._hist, vel.qd, vel.qdd, vel._state_f, vel._state_i)
         else:
             self._vel = (np.zeros((2, n)), np.zeros(n), np.zeros(n), np.zeros(1), np.zeros(1, dtype=np.int64))
+        # the two compiled calls read every array that is never replaced from one address table each
+        self._prepare_table = _table(self.kernel_arrays(kern.PREPARE_ARRAYS))
+        self._cycle_table = _table(self.kernel_arrays(kern.CYCLE_ARRAYS))
+
+    def kernel_arrays(self, names: Sequence[str]) -> list[np.ndarray]:
+        """The arrays behind :data:`~.kernels.PREPARE_ARRAYS` / :data:`~.kernels.CYCLE_ARRAYS`, by
+        the kernels' argument names (each is updated in place only: the address tables point at them)."""
+        out, mo, res, det, reg = self.out, self.model, self.residual, self.detector, self.detector.regressor
+        vh, vqd, vqdd, vf, vi = self._vel
+        jf = self._jf
+        by_name = {
+            "cfg_f": self._cfg_f, "cfg_i": self._cfg_i, "state_f": self._state_f, "state_i": self._state_i,
+            "vel_hist": vh, "vel_qd": vqd, "vel_qdd": vqdd, "vel_f": vf, "vel_i": vi, "est_qd": self.qd,
+            "M_pin": mo._M_pin, "C_pin": mo._C_pin, "g_pin": mo._g_pin, "nle_pin": mo._nle_pin,
+            "model_q": mo.q, "model_qd": mo.qd, "added_inertia": mo.added_inertia, "z_offset": mo._z_offset,
+            "axis": mo._axis, "M": mo.M, "C": mo.C, "g": mo.g, "nle": mo.nle, "cq": mo.cq, "chain": mo.chain,
+            "rot": mo._rot, "K": res.K, "res_cfg_f": res._cfg_f, "res_cfg_i": res._cfg_i, "RS": res._S,
+            "res_f": res._state_f, "res_i": res._state_i, "A_now": jf[0], "B_now": jf[1], "A_prev": jf[2],
+            "B_prev": jf[3], "A_f": jf[4], "B_f": jf[5], "qdd": vqdd, "com": reg.com, "mass": reg.mass, "Y": reg.Y,
+            "Y_base": det.baseline_Y, "DV": det._V, "det_cfg_f": det._cfg_f, "det_cfg_i": det._cfg_i,
+            "det_f": det._state_f, "det_i": det._state_i, "out_r": out.r, "out_thr": out.threshold_on,
+            "out_link": out.link, "out_point_link": out.point_link, "out_point_world": out.point_world,
+            "out_force": out.force, "out_f": self._out_f, "out_i": self._out_i, "jacs": self._jac, "s3": self._s3,
+            "fit": self._fit, "tq": self._tq,
+        }
+        return [by_name[k] for k in names]
 
     def reset(self) -> None:
         """Restart the residual and the detector (e.g. after a robot reconnect or mode change)."""
@@ -254,29 +281,20 @@ class ContactEstimator:
         ``velocity = "input"``), τ [Nm]. Returns the (reused) :class:`ContactEstimate`.
 
         Three compiled calls around Pinocchio: :func:`~.kernels.estimator_prepare` (Δt, q̇),
-        the dynamics (:meth:`LwrModel.dynamics`), :func:`~.kernels.estimator_cycle` (the rest)."""
-        out, mo, res, det = self.out, self.model, self.residual, self.detector
+        the dynamics (:meth:`LwrModel.dynamics`), :func:`~.kernels.estimator_cycle` (the rest), each
+        through its address table (:mod:`anycontact.common.array_table`)."""
+        out = self.out
         t = float(t)
-        vh, vqd, vqdd, vf, vi = self._vel
-        cf, ci, sf, si = self._cfg_f, self._cfg_i, self._state_f, self._state_i
-        kern.estimator_prepare(t, q, qd, cf, ci, vh, vqd, vqdd, vf, vi, mo.q, mo.qd, self.qd, sf, si)
-        mo.dynamics()
-        jf = self._jf
+        kern.estimator_prepare_at(t, q, qd, self._prepare_table.table)
+        self.model.dynamics()
         links, plink, meta = self._point_arrays  # read once: perception may replace it from another thread
         basis, sigma = out.basis, out.sigma
         if basis.shape[0] != 3 and meta[0] == 1:  # back to one contact after several
             out.basis = basis = np.zeros((3, 3))
             out.sigma = sigma = np.zeros(3)
-        reg = det.regressor
         of, oi = self._out_f, self._out_i
         now = min(int(now_ns), _I64_MAX)
-        kern.estimator_cycle(t, now, tau, cf, ci, sf, si, mo._M_pin, mo._C_pin, mo._g_pin, mo._nle_pin,
-                             mo.q, mo.qd, mo.added_inertia, mo._z_offset, mo._axis, mo.M, mo.C, mo.g, mo.nle, mo.cq,
-                             mo.chain, mo._rot, res.K, res._cfg_f, res._cfg_i, res._S, res._state_f, res._state_i,
-                             jf[0], jf[1], jf[2], jf[3], jf[4], jf[5], vqdd, reg.com, reg.mass, reg.Y,
-                             det.baseline_Y, det._V, det._cfg_f, det._cfg_i, det._state_f, det._state_i, links, plink,
-                             meta, out.r, out.threshold_on, out.link, out.point_link, out.point_world, out.force, basis,
-                             sigma, of, oi, self._jac, self._s3, self._fit, self._tq)
+        kern.estimator_cycle_at(t, now, tau, self._cycle_table.table, links, plink, meta, basis, sigma)
         out.t, out.stamp_ns = t, now_ns
         (out.detection_ratio, out.point_age_s, out.fit_error_norm) = of.tolist()
         (detected, out.isolated_link, status, out.n_contacts, valid, out.rank, link_ok, fit_ok,
@@ -285,7 +303,8 @@ class ContactEstimator:
         out.point_status = _STATUS[status]
         out.link_consistent, out.fit_consistent = link_ok != 0, fit_ok != 0
         if multi:
-            self._several_contacts(det.contact_torque if self.config.compensate_bias else res.r, out.detected)
+            r = self.detector.contact_torque if self.config.compensate_bias else self.residual.r
+            self._several_contacts(r, out.detected)
         return out
 
     def _several_contacts(self, r: np.ndarray, detected: bool) -> None:
@@ -316,3 +335,10 @@ class ContactEstimator:
 _STATUS = tuple(PointStatus)
 #: stamps beyond int64 (valid on the wire, never a real monotonic clock) are clipped for the kernels
 _I64_MAX = 2**63 - 1
+
+
+def _table(arrays: Sequence[np.ndarray]) -> AddressTable:
+    """The address table of ``arrays`` with each one's layout code (int64, Pinocchio's Fortran-ordered 2-D, C)."""
+    codes = "".join("i" if a.dtype == np.int64 else "F" if a.ndim == 2 and not a.flags["C_CONTIGUOUS"] else "f"
+                    for a in arrays)
+    return AddressTable(arrays, codes)

@@ -15,6 +15,7 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
 from anycontact.common import kernels as ck
 from anycontact.common.kernels import ACC, AXIS, CHAIN_ROWS, JIT, OMEGA, OMEGA_DOT, POS, sym_eig3
 
@@ -764,3 +765,46 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
         for i in range(3):
             out_force[0, i] = force[i]
         out_i[OI_VALID] = 1
+
+
+# --------------------------------------------------------------------------- the cycle over address tables
+#: the arrays of estimator_prepare / estimator_cycle, in the order of their address tables
+#: (anycontact.common.array_table; ContactEstimator builds them once)
+_PREPARE_NAMES = (
+    "cfg_f cfg_i vel_hist vel_qd vel_qdd vel_f vel_i model_q model_qd est_qd state_f state_i")
+PREPARE_ARRAYS = tuple(_PREPARE_NAMES.split())
+_CYCLE_NAMES = (
+    "cfg_f cfg_i state_f state_i M_pin C_pin g_pin nle_pin model_q model_qd added_inertia z_offset axis M "
+    "C g nle cq chain rot K res_cfg_f res_cfg_i RS res_f res_i A_now B_now A_prev B_prev A_f B_f qdd com "
+    "mass Y Y_base DV det_cfg_f det_cfg_i det_f det_i out_r out_thr out_link out_point_link "
+    "out_point_world out_force out_f out_i jacs s3 fit tq")
+CYCLE_ARRAYS = tuple(_CYCLE_NAMES.split())
+
+
+@nb.njit(**JIT)
+def estimator_prepare_at(t: float, q: np.ndarray, qd_in: np.ndarray, tab: np.ndarray) -> None:
+    """:func:`estimator_prepare` with its state arrays read from the address table ``tab``
+    (:data:`PREPARE_ARRAYS`): one typed argument instead of twelve (see :mod:`anycontact.common.array_table`)."""
+    estimator_prepare(t, q, qd_in, at.f64_1d(tab, 0), at.i64_1d(tab, 1), at.f64_2d(tab, 2), at.f64_1d(tab, 3),
+                      at.f64_1d(tab, 4), at.f64_1d(tab, 5), at.i64_1d(tab, 6), at.f64_1d(tab, 7), at.f64_1d(tab, 8),
+                      at.f64_1d(tab, 9), at.f64_1d(tab, 10), at.i64_1d(tab, 11))
+
+
+@nb.njit(**JIT)
+def estimator_cycle_at(t: float, now_ns: int, tau: np.ndarray, tab: np.ndarray, pt_link: np.ndarray,
+                       pt_p: np.ndarray, pt_meta: np.ndarray, basis: np.ndarray, sigma: np.ndarray) -> None:
+    """:func:`estimator_cycle` with every array that is never replaced read from the address table
+    ``tab`` (:data:`CYCLE_ARRAYS`); the contact report (replaced by perception) and the basis and
+    sigma (resized for several contacts) stay arguments."""
+    estimator_cycle(t, now_ns, tau, at.f64_1d(tab, 0), at.i64_1d(tab, 1), at.f64_1d(tab, 2), at.i64_1d(tab, 3),
+                    at.f64_2d_f(tab, 4), at.f64_2d_f(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7), at.f64_1d(tab, 8),
+                    at.f64_1d(tab, 9), at.f64_1d(tab, 10), at.f64_1d(tab, 11), at.f64_2d(tab, 12), at.f64_2d(tab, 13),
+                    at.f64_2d(tab, 14), at.f64_1d(tab, 15), at.f64_1d(tab, 16), at.f64_1d(tab, 17), at.f64_3d(tab, 18),
+                    at.f64_2d(tab, 19), at.f64_1d(tab, 20), at.f64_1d(tab, 21), at.i64_1d(tab, 22), at.f64_2d(tab, 23),
+                    at.f64_1d(tab, 24), at.i64_1d(tab, 25), at.f64_3d(tab, 26), at.f64_4d(tab, 27), at.f64_3d(tab, 28),
+                    at.f64_4d(tab, 29), at.f64_3d(tab, 30), at.f64_4d(tab, 31), at.f64_1d(tab, 32), at.f64_2d(tab, 33),
+                    at.f64_1d(tab, 34), at.f64_2d(tab, 35), at.f64_2d(tab, 36), at.f64_2d(tab, 37), at.f64_1d(tab, 38),
+                    at.i64_1d(tab, 39), at.f64_1d(tab, 40), at.i64_1d(tab, 41), pt_link, pt_p, pt_meta,
+                    at.f64_1d(tab, 42), at.f64_1d(tab, 43), at.i64_1d(tab, 44), at.f64_2d(tab, 45), at.f64_2d(tab, 46),
+                    at.f64_2d(tab, 47), basis, sigma, at.f64_1d(tab, 48), at.i64_1d(tab, 49), at.f64_4d(tab, 50),
+                    at.f64_2d(tab, 51), at.f64_1d(tab, 52), at.f64_2d(tab, 53))
