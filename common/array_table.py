@@ -92,7 +92,7 @@ class AddressTable:
         for k, (a, code) in enumerate(zip(self.arrays, layout, strict=True)):
             want = np.int64 if code == "i" else np.float64
             contiguous = a.flags["F_CONTIGUOUS"] if code == "F" else a.flags["C_CONTIGUOUS"]
-            if not isinstance(a, np.ndarray) or a.dtype != want or not contiguous or a.ndim > ROW - 1 or a.size == 0:
+            if not isinstance(a, np.ndarray) or a.dtype != want or not contiguous or a.ndim > ROW - 1:
                 raise ValueError(f"array {k} ({getattr(a, 'dtype', type(a))}, shape {getattr(a, 'shape', '?')}) "
                                  f"cannot be read as layout {code!r}")
             if code == "F" and a.ndim != 2:
@@ -103,3 +103,11 @@ class AddressTable:
     def stale(self, arrays: Sequence[np.ndarray]) -> list[int]:
         """Indices whose array is no longer the one in the table (an owner rebound it): for tests."""
         return [k for k, a in enumerate(arrays) if a is not self.arrays[k]]
+
+
+def table_of(arrays: Sequence[np.ndarray]) -> AddressTable:
+    """The :class:`AddressTable` of ``arrays``, each read as what it is: int64 (``"i"``), a Fortran-ordered
+    2-D float64 (``"F"``, Pinocchio's matrices) or a C-contiguous float64 (``"f"``)."""
+    codes = "".join("i" if a.dtype == np.int64 else "F" if a.ndim == 2 and not a.flags["C_CONTIGUOUS"] else "f"
+                    for a in arrays)
+    return AddressTable(arrays, codes)

@@ -87,3 +87,34 @@ def test_the_tables_stay_on_the_estimators_arrays() -> None:
     assert est.out.n_contacts == 1
     assert est._prepare_table.stale(est.kernel_arrays(kern.PREPARE_ARRAYS)) == []
     assert est._cycle_table.stale(est.kernel_arrays(kern.CYCLE_ARRAYS)) == []
+
+
+def test_the_control_stage_table_stays_on_its_arrays_through_mode_changes() -> None:
+    """Hold -> force -> force (compatible) -> impedance at run time, each with a contact, and a guard reset: the contact
+    law's address table still points at the arrays its owners hold, and the output stays finite."""
+    from anycontact.common.control.law import ControlInput, make_law
+    from anycontact.common.control.safety import SafetyConfig
+    from anycontact.common.control.stage import ControlStage
+
+    params = load_robot_params()
+    stage = ControlStage(params, make_law("contact", {"mode": "hold"}, params, 0.005), 0.005, SafetyConfig())
+    inp = ControlInput(n=params.n)
+    inp.q[:] = params.home_q
+    inp.in_torque_mode = True
+    changes = ({}, {"mode": "force"}, {"force": {"compatible": True}}, {"mode": "impedance"}, {"reset_guard": True})
+    for k, req in enumerate(changes):
+        if req:
+            stage.request(req, wait_s=0.0)
+        for i in range(20):
+            inp.t = (k * 20 + i) * 0.005
+            inp.detected = 5 <= i < 10
+            inp.link = 6 if inp.detected else 0
+            inp.p_link[:] = (0.0, -0.08, 0.0)
+            inp.F_hat[:] = (0.0, 3.0, 0.0) if inp.detected else 0.0
+            tau = stage.step(inp)
+            assert np.all(np.isfinite(tau))
+    ctrl = stage._contact
+    assert ctrl is not None and ctrl.config.mode == "impedance" and ctrl.config.force.compatible
+    law, detected = ctrl.plan(inp)
+    fresh = stage.cycle_arrays(ctrl.output_args(stage.model, inp, law, detected))
+    assert stage._cycle_table.stale(fresh) == []

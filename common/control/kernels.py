@@ -13,6 +13,7 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
 from anycontact.common.kernels import (
     CHAIN_ROWS,
     JIT,
@@ -393,6 +394,38 @@ def control_cycle(M_pin: np.ndarray, C_pin: np.ndarray, g_pin: np.ndarray, nle_p
     safety_filter(tripped, chain, M, cq, q, qd, tau, law != LAW_HOLD, x, xd, qd_limit, q_lo, q_hi, cartesian,
                   guard_links, box_min, box_max, v2_max, horizon, brake, tau_limit, dtau_limit, tau_prev, out, report)
     return rank
+
+
+#: the arrays of :func:`control_cycle` that its owners never replace, in the order of the address
+#: table :func:`control_cycle_at` reads (anycontact.common.array_table; ControlStage builds it once)
+_CYCLE_NAMES = (
+    "M_pin C_pin g_pin nle_pin q qd added_inertia z_offset axis M C g nle cq chain rot q_hold p_link "
+    "ck_p_link x J xd jdot_qd Minv_Jt A Lam scratch ref_R ref_t x_d F_d tau_law tau delta qd_limit q_lo "
+    "q_hi guard_links box_min box_max tau_limit dtau_limit tau_prev out report")
+CYCLE_ARRAYS = tuple(_CYCLE_NAMES.split())
+
+
+@nb.njit(**JIT)
+def control_cycle_at(tab: np.ndarray, with_c: bool, law: int, capture: bool, K_q: float, D_q: float, link: int,
+                     max_apparent_mass: float, rank_tol: float, F_hat: np.ndarray, K_a: np.ndarray, K_d: np.ndarray,
+                     K_N: np.ndarray, Md_inv: np.ndarray, chosen_inertia: bool, error: np.ndarray, w: float,
+                     tripped: bool, cartesian: bool, v2_max: float, horizon: float, brake: float) -> int:
+    """:func:`control_cycle` with its 45 never-replaced arrays read from the address table
+    ``tab`` (:data:`CYCLE_ARRAYS`): what the law chose this cycle (its gains, F̂, the error array)
+    and the scalars stay arguments (see :mod:`anycontact.common.array_table` for why)."""
+    return control_cycle(at.f64_2d_f(tab, 0), at.f64_2d_f(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
+                         at.f64_1d(tab, 4), at.f64_1d(tab, 5), at.f64_1d(tab, 6), with_c, at.f64_1d(tab, 7),
+                         at.f64_2d(tab, 8), at.f64_2d(tab, 9), at.f64_2d(tab, 10), at.f64_1d(tab, 11),
+                         at.f64_1d(tab, 12), at.f64_1d(tab, 13), at.f64_3d(tab, 14), at.f64_2d(tab, 15), law, capture,
+                         at.f64_1d(tab, 16), K_q, D_q, link, at.f64_1d(tab, 17), max_apparent_mass, rank_tol,
+                         at.f64_1d(tab, 18), at.f64_1d(tab, 19), at.f64_2d(tab, 20), at.f64_1d(tab, 21),
+                         at.f64_1d(tab, 22), at.f64_2d(tab, 23), at.f64_2d(tab, 24), at.f64_2d(tab, 25),
+                         at.f64_2d(tab, 26), at.f64_3d(tab, 27), at.f64_2d(tab, 28), at.f64_1d(tab, 29),
+                         at.f64_1d(tab, 30), F_hat, K_a, K_d, K_N, Md_inv, chosen_inertia, error, at.f64_1d(tab, 31),
+                         at.f64_1d(tab, 32), at.f64_1d(tab, 33), w, tripped, at.f64_1d(tab, 34), at.f64_1d(tab, 35),
+                         at.f64_1d(tab, 36), cartesian, at.i64_1d(tab, 37), at.f64_1d(tab, 38), at.f64_1d(tab, 39),
+                         v2_max, horizon, brake, at.f64_1d(tab, 40), at.f64_1d(tab, 41), at.f64_1d(tab, 42),
+                         at.f64_1d(tab, 43), at.i64_1d(tab, 44))
 
 
 @nb.njit(**JIT)

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from anycontact.common.array_table import AddressTable, table_of
 from anycontact.common.control import kernels as kern
 from anycontact.common.control.contact_law import ContactLaw
 from anycontact.common.control.gains import GainError, apply_request
@@ -68,6 +69,9 @@ class ControlStage:
         self._refused = ""  # why the cycle refused the last pending configuration ("" = applied)
         #: the contact law's controller: its cycle takes the single-call path (:meth:`_step_contact`)
         self._contact: ContactController | None = law.ctrl if isinstance(law, ContactLaw) else None
+        #: the address table of kernels.control_cycle_at (built on the first contact-law cycle) and its controller
+        self._cycle_table: AddressTable | None = None
+        self._cycle_table_of: ContactController | None = None
 
     # -- the cycle --------------------------------------------------------------------------------
     def step(self, inp: ControlInput) -> np.ndarray:
@@ -104,11 +108,33 @@ class ControlStage:
         law, detected = ctrl.plan(inp)
         safety.counters["cycles"] += 1
         out = ctrl.output_args(model, inp, law, detected)  # (law, chain, M, cq, q, qd, capture, ...)
-        rank = kern.control_cycle(*model.terms_args(), out[0], *out[6:], safety.tripped, *safety.filter_args())
+        fa = safety.filter_args()
+        if self._cycle_table is None or self._cycle_table_of is not ctrl:
+            self._cycle_table = table_of(self.cycle_arrays(out))
+            self._cycle_table_of = ctrl
+        # the table holds every never-replaced array; what the law chose this cycle and the scalars are arguments
+        rank = kern.control_cycle_at(self._cycle_table.table, model.coriolis_matrix, out[0], out[6], out[8], out[9],
+                                     out[10], out[12], out[13], out[27], out[28], out[29], out[30], out[31], out[32],
+                                     out[33], out[37], safety.tripped, fa[3], fa[7], fa[8], fa[9])
         ctrl.finish(rank)
         ck = ctrl.ck
         return safety.after_filter(model, ck.x if law != "hold" else safety._no_point,
                                    ck.xd if law != "hold" else safety._no_point)
+
+    def cycle_arrays(self, out: tuple) -> list[np.ndarray]:
+        """The arrays behind :data:`~anycontact.common.control.kernels.CYCLE_ARRAYS`, by name, from the
+        model's terms, the contact controller's output arguments ``out`` and the safety layer's
+        filter arguments (each created once and updated in place: the address table points at them)."""
+        t, fa = self.model.terms_args(), self.safety.filter_args()
+        by_name = dict(zip(("M_pin", "C_pin", "g_pin", "nle_pin", "q", "qd", "added_inertia"), t[:7], strict=True))
+        by_name.update(zip(("z_offset", "axis", "M", "C", "g", "nle", "cq", "chain", "rot"), t[8:], strict=True))
+        by_name.update(q_hold=out[7], p_link=out[11], tau_law=out[34], tau=out[35], delta=out[36])
+        by_name.update(zip(("ck_p_link", "x", "J", "xd", "jdot_qd", "Minv_Jt", "A", "Lam", "scratch", "ref_R", "ref_t",
+                            "x_d", "F_d"), out[14:27], strict=True))
+        by_name.update(zip(("qd_limit", "q_lo", "q_hi"), fa[:3], strict=True))
+        by_name.update(zip(("guard_links", "box_min", "box_max"), fa[4:7], strict=True))
+        by_name.update(zip(("tau_limit", "dtau_limit", "tau_prev", "out", "report"), fa[10:], strict=True))
+        return [by_name[k] for k in kern.CYCLE_ARRAYS]
 
     # -- run-time changes (any thread) -----------------------------------------------------------
     def request(self, req: Any, wait_s: float = 0.2) -> dict[str, Any]:

@@ -56,7 +56,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from anycontact.common.array_table import AddressTable
+from anycontact.common.array_table import table_of
 from anycontact.common.config import ConfigStruct, NonNegFloat, PosFloat, convert_config
 from anycontact.common.estimation import kernels as kern
 from anycontact.common.estimation.contact_force import ForceConfig, estimate_contact_forces
@@ -222,8 +222,8 @@ class ContactEstimator:
         else:
             self._vel = (np.zeros((2, n)), np.zeros(n), np.zeros(n), np.zeros(1), np.zeros(1, dtype=np.int64))
         # the two compiled calls read every array that is never replaced from one address table each
-        self._prepare_table = _table(self.kernel_arrays(kern.PREPARE_ARRAYS))
-        self._cycle_table = _table(self.kernel_arrays(kern.CYCLE_ARRAYS))
+        self._prepare_table = table_of(self.kernel_arrays(kern.PREPARE_ARRAYS))
+        self._cycle_table = table_of(self.kernel_arrays(kern.CYCLE_ARRAYS))
 
     def kernel_arrays(self, names: Sequence[str]) -> list[np.ndarray]:
         """The arrays behind :data:`~.kernels.PREPARE_ARRAYS` / :data:`~.kernels.CYCLE_ARRAYS`, by
@@ -335,10 +335,3 @@ class ContactEstimator:
 _STATUS = tuple(PointStatus)
 #: stamps beyond int64 (valid on the wire, never a real monotonic clock) are clipped for the kernels
 _I64_MAX = 2**63 - 1
-
-
-def _table(arrays: Sequence[np.ndarray]) -> AddressTable:
-    """The address table of ``arrays`` with each one's layout code (int64, Pinocchio's Fortran-ordered 2-D, C)."""
-    codes = "".join("i" if a.dtype == np.int64 else "F" if a.ndim == 2 and not a.flags["C_CONTIGUOUS"] else "f"
-                    for a in arrays)
-    return AddressTable(arrays, codes)
