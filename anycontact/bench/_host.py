@@ -21,6 +21,12 @@ from typing import Any
 
 import numpy as np
 
+#: the ``--idle-ms`` option of the compute benches (estimator, controller, robot)
+IDLE_HELP = ("sleep this long [ms] before each timed cycle, as a service waits for its next message "
+             "(default 0: back to back). On a shared 2-core VM an idle gap of a few ms leaves the caches to "
+             "other work: the same cycle then costs several times its back-to-back figure, which is what the "
+             "services see inside the full profile (e.g. 4.5 at a 5 ms period)")
+
 
 def per_call_us(fn: Any, calls: int, batch: int = 1000) -> dict[str, float]:
     """µs per call of ``fn()`` over ``calls`` calls timed in batches of ``batch``: the mean, the

@@ -50,7 +50,7 @@ def _stage(params, cfg: ControllerConfig, period_s: float) -> ControlStage:
     return ControlStage(params, contact_law(cfg, params, period_s), period_s, SafetyConfig())
 
 
-def _time_mode(params, cfg: ControllerConfig, rec, repeats: int, period_s: float) -> np.ndarray:
+def _time_mode(params, cfg: ControllerConfig, rec, repeats: int, period_s: float, idle_s: float = 0.0) -> np.ndarray:
     stage = _stage(params, cfg, period_s)
     inp = ControlInput(n=params.n)
     n = len(rec.t)
@@ -58,6 +58,8 @@ def _time_mode(params, cfg: ControllerConfig, rec, repeats: int, period_s: float
     k = 0
     for _ in range(repeats):
         for i in range(n):
+            if idle_s:
+                time.sleep(idle_s)
             t0 = time.perf_counter_ns()
             inp.t = float(rec.t[i])
             inp.q[:] = rec.q[i]
@@ -72,7 +74,8 @@ def _time_mode(params, cfg: ControllerConfig, rec, repeats: int, period_s: float
     return out
 
 
-def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_s: float) -> np.ndarray:
+def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_s: float,
+                       idle_s: float = 0.0) -> np.ndarray:
     from anycontact.common import messages as m
     from anycontact.common.pipeline import input_from_estimate_message
 
@@ -92,6 +95,8 @@ def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_
     k = 0
     for _ in range(repeats):
         for raw in payloads:
+            if idle_s:
+                time.sleep(idle_s)
             t0 = time.perf_counter_ns()
             e = dec.decode(raw)
             input_from_estimate_message(e, inp)
@@ -111,8 +116,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority as the service (0: unchanged)")
     ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
     ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    from anycontact.bench._host import IDLE_HELP, describe, line
+
+    ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
     a = ap.parse_args(argv)
-    from anycontact.bench._host import describe, line
     from anycontact.common import rt
     from anycontact.common.pipeline import warm_up
 
@@ -129,9 +136,10 @@ def main(argv: list[str]) -> int:
     print(f"controller cycle compute time ({len(rec.t) * a.repeats} cycles per mode)")
     print(f"{'mode':<28} {'p50 [us]':>9} {'p99 [us]':>9} {'max [us]':>9}")
     rt.quiet_gc()  # as the service after its setup
-    timers = {f"stage {name}": (lambda cfg=cfg: _time_mode(params, cfg, rec, a.repeats, a.period))
+    timers = {f"stage {name}": (lambda cfg=cfg: _time_mode(params, cfg, rec, a.repeats, a.period, a.idle_ms / 1e3))
               for name, cfg in CONFIGS.items()}
-    timers.update({f"service {name}": (lambda cfg=cfg: _time_service_path(params, cfg, rec, a.repeats, a.period))
+    timers.update({f"service {name}": (lambda cfg=cfg: _time_service_path(params, cfg, rec, a.repeats, a.period,
+                                                                  a.idle_ms / 1e3))
                    for name, cfg in CONFIGS.items()})
     for name, timer in timers.items():
         us = timer()[20:] / 1e3
@@ -143,7 +151,7 @@ def main(argv: list[str]) -> int:
     met = all(r["p50_us"] <= 50.0 and r["p99_us"] <= 100.0 for r in services)
     print(f"every service path vs target p50 <= 50 / p99 <= 100 us: {'met' if met else 'NOT met'}")
     doc = {"benchmark": "controller", "robot": a.robot, "unit": "microseconds per robot cycle", "period_s": a.period,
-           "scheduler": sched, "host": host, "modes": results,
+           "idle_ms": a.idle_ms, "scheduler": sched, "host": host, "modes": results,
            "target": {"target_p50_us": 50.0, "target_p99_us": 100.0, "met": met}}
     out = write_report(a.out, doc)
     print(f"wrote {out}")

@@ -34,7 +34,7 @@ import msgspec
 import numpy as np
 
 from anycontact.bench import write_report
-from anycontact.bench._host import describe, line
+from anycontact.bench._host import IDLE_HELP, describe, line
 from anycontact.common import messages as m
 from anycontact.common.cli_help import parser as cli_parser
 from anycontact.common.estimation.estimator import ContactEstimator, ContactPoint
@@ -75,7 +75,10 @@ def record(cycles: int, period_s: float, robot: str = "lwr4") -> list[tuple]:
     return rows
 
 
-def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4") -> tuple[np.ndarray, int]:
+def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4",
+        idle_s: float = 0.0) -> tuple[np.ndarray, int]:
+    """Time each cycle of ``rows``; ``idle_s`` > 0: sleep that long before each (as a service waits
+    for its next state), so the figure includes what an idle gap costs the caches."""
     import time
 
     params = load_robot_params(robot)
@@ -90,6 +93,8 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
     for i, (t, stamp, q_i, qd_i, tau_i, points, payload) in enumerate(rows):
         if points is not None:
             est.set_contact_points(points)
+        if idle_s:
+            time.sleep(idle_s)
         if service_path:
             t0 = time.perf_counter_ns()
             st = dec.decode(payload)
@@ -118,6 +123,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--accuracy", action="store_true", help="the before/after accuracy table in motion (issue 20)")
     ap.add_argument("--quick", action="store_true", help="with --accuracy: one seed per case family")
     ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")
@@ -135,7 +141,7 @@ def main(argv: list[str]) -> int:
     rows = record(args.cycles, args.period, args.robot)
     results = {}
     for name, service in (("step", False), ("service_path", True)):
-        times, detected = run(rows, service, args.period, args.robot)
+        times, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3)
         stats = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(times[5:]).items()}  # µs
         stats["detected_cycles"] = detected
         results[name] = stats
@@ -146,7 +152,7 @@ def main(argv: list[str]) -> int:
                "met": bool(sp["p50"] <= 50.0 and sp["p99"] <= 100.0)}
     print(f"service path vs target p50 <= 50 / p99 <= 100 us: {'met' if verdict['met'] else 'NOT met'}")
     report = {"benchmark": "estimator", "robot": args.robot, "unit": "microseconds per robot cycle",
-              "cycles": args.cycles,
+              "cycles": args.cycles, "idle_ms": args.idle_ms,
               "period_s": args.period, "scheduler": sched, "host": host, "results": results, "target": verdict}
     write_report(args.out, report)
     print(f"bench estimator: wrote {args.out}")

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from anycontact.bench import write_report
-from anycontact.bench._host import describe, line
+from anycontact.bench._host import IDLE_HELP, describe, line
 from anycontact.common import messages as m
 from anycontact.common.cli_help import parser as cli_parser
 from anycontact.common.control.command_guard import CommandGuard
@@ -66,7 +66,7 @@ def _datagrams(cycles: int, period_s: float) -> list[bytes]:
     return out
 
 
-def time_publish(datagrams: list[bytes], period_s: float) -> np.ndarray:
+def time_publish(datagrams: list[bytes], period_s: float, idle_s: float = 0.0) -> np.ndarray:
     params = load_robot_params()
     codec, meas = MsrCodec(), Measurement()
     vel = VelocityFilter(period_s, 40.0, n=params.n)
@@ -74,6 +74,8 @@ def time_publish(datagrams: list[bytes], period_s: float) -> np.ndarray:
     times = np.empty(len(datagrams), dtype=np.int64)
     for i, dg in enumerate(datagrams):
         codec.buffer[: len(dg)] = dg  # what recvfrom_into leaves in the codec's buffer
+        if idle_s:
+            time.sleep(idle_s)
         t0 = time.perf_counter_ns()
         codec.decode_from_buffer(len(dg), meas)
         qd = vel.update(meas.msr_jnt_pos, 1)
@@ -87,7 +89,7 @@ def time_publish(datagrams: list[bytes], period_s: float) -> np.ndarray:
     return times
 
 
-def time_send(datagrams: list[bytes], period_s: float) -> np.ndarray:
+def time_send(datagrams: list[bytes], period_s: float, idle_s: float = 0.0) -> np.ndarray:
     """The real FRI backend answering real MSRs over loopback UDP; only the command's path is timed."""
     params = load_robot_params()
     krc = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -116,6 +118,8 @@ def time_send(datagrams: list[bytes], period_s: float) -> np.ndarray:
             tau = (guard.last_tau + rng.uniform(-0.5, 0.5, params.n)).tolist()
             payload = m.encode(m.TorqueCommand(seq=seq, tau=tau, producer="controller", law="contact"))
             slot.arm(seq, expected=True, deadline_ns=time.monotonic_ns() + 10**9, direct=True)
+            if idle_s:
+                time.sleep(idle_s)
             t0 = time.perf_counter_ns()
             slot.offer(dec.decode(payload))  # decode, validate, clamp, encode, sendto
             times[i] = time.perf_counter_ns() - t0
@@ -136,6 +140,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
     ap.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority as the service (0: unchanged)")
     ap.add_argument("--out", type=Path, default=BENCH_DIR / "robot.json", help="where the JSON report goes")
+    ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
     args = ap.parse_args(argv)
     from anycontact.common import rt
 
@@ -148,14 +153,15 @@ def main(argv: list[str]) -> int:
     gc.freeze()
     results = {}
     for name, fn in (("publish", time_publish), ("send", time_send)):
-        us = {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(fn(datagrams, args.period)[20:]).items()}
+        times = fn(datagrams, args.period, args.idle_ms / 1e3)[20:]
+        us = {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(times).items()}
         results[name] = us
         print(f"robot {name:<8} p50 {us['p50']:7.1f} µs  p99 {us['p99']:7.1f}  p99.9 {us['p99.9']:7.1f}  "
               f"max {us['max']:7.1f}  ({us['n']} cycles)", flush=True)
     met = all(r["p50"] <= 50.0 and r["p99"] <= 100.0 for r in results.values())
     print(f"both paths vs target p50 <= 50 / p99 <= 100 us: {'met' if met else 'NOT met'}")
     report = {"benchmark": "robot", "unit": "microseconds per robot cycle", "period_s": args.period,
-              "scheduler": sched, "host": host, "results": results,
+              "idle_ms": args.idle_ms, "scheduler": sched, "host": host, "results": results,
               "target": {"target_p50_us": 50.0, "target_p99_us": 100.0, "met": met}}
     write_report(args.out, report)
     print(f"bench robot: wrote {args.out}")
