@@ -5,10 +5,12 @@ of the estimator's cycle that costs ~4-6 µs back to back and ~60 µs on a host 
 taken by other work between two robot cycles (measured: a no-op kernel of 66 array arguments, 5 ms
 apart, p50 60 µs; of 3 arguments 19 µs) — which is how the services run, once every period.
 Instead the arrays' addresses and shapes are written once into one int64 table
-(:func:`address_table`) and the kernel rebuilds zero-copy views of them (:func:`f64_1d` ...) in a
-few instructions each.
+(:class:`AddressTable`, :func:`table_of`) and the kernel rebuilds zero-copy views of them
+(:func:`f64_1d` ...) in a few instructions each. Used where it paid: the estimator's two calls and
+the controller's; tried and not kept for the estimate writer's 14 arrays (1 µs less back to back,
+nothing measurable 4.5 ms apart: that call's cost is its own code, not its arguments).
 
-Contract (checked by :func:`address_table`): every array is float64 or int64, C-contiguous (or,
+Contract (checked by :class:`AddressTable`): every array is float64 or int64, C-contiguous (or,
 for the ``*_f`` views, Fortran-contiguous: Pinocchio's matrices), and is **never rebound** by its
 owner while the table is used (it is updated in place only); the table keeps a reference to each
 array (:class:`AddressTable`), so a rebound array would be stale, never freed memory. Arrays that
