@@ -118,3 +118,38 @@ def test_the_control_stage_table_stays_on_its_arrays_through_mode_changes() -> N
     law, detected = ctrl.plan(inp)
     fresh = stage.cycle_arrays(ctrl.output_args(stage.model, inp, law, detected))
     assert stage._cycle_table.stale(fresh) == []
+
+
+def test_the_compiled_velocity_filter_equals_its_numpy_form_bit_for_bit() -> None:
+    """VelocityFilter.update (one compiled call) against the numpy operations it replaced, through
+    lost measurements, a gap (restart) and a reset."""
+    import math
+
+    from anycontact.common.estimation.velocity import VelocityFilter
+
+    T, fc, max_gap = 0.005, 40.0, 10
+    alpha = T / (T + 1.0 / (2.0 * math.pi * fc))
+    f = VelocityFilter(T, fc, max_gap=max_gap)
+    qd, q_prev, raw, started = np.zeros(7), np.zeros(7), np.zeros(7), False
+    rng = np.random.default_rng(3)
+    q = np.zeros(7)
+    for k in range(400):
+        periods = 2 if k % 37 == 0 else (50 if k == 200 else 1)
+        q = q + rng.normal(0.0, 1e-3, 7) * periods
+        if k == 300:
+            f.reset()
+            started, qd[:] = False, 0.0
+        got = f.update(q, periods)
+        if not started or periods <= 0 or periods > max_gap:  # the numpy form, as it was
+            q_prev[:] = q
+            qd[:] = 0.0
+            started = True
+        else:
+            np.subtract(q, q_prev, out=raw)
+            raw *= 1.0 / (periods * T)
+            raw -= qd
+            raw *= alpha
+            qd += raw
+            q_prev[:] = q
+        np.testing.assert_array_equal(got, qd, err_msg=f"cycle {k}")
+    assert np.abs(qd).max() > 0.01

@@ -440,6 +440,7 @@ def warm_up() -> None:
     single_contact_force(np.ones((3, n)), e, 0.03, False, 0.02, np.zeros(3), np.zeros((3, 3)), np.zeros(3), e.copy(),
                          np.zeros(2))
     smooth_force(np.zeros(3), np.eye(3), np.ones(3), 3, 0.005, 0.02, 0.15, 0.1, 0.02, 3.0, False, np.zeros(3))
+    lowpass_velocity(e, 1, 0.005, 0.5, 10, np.zeros(1, dtype=np.int64), e.copy(), e.copy())
 
 
 # --------------------------------------------------------------------------- the state machines
@@ -455,6 +456,28 @@ RS_ROWS = 8
 #: config float [max_gap_s, rest_velocity], int [discretisation, quadrature, static start]
 RF_T_PREV, RF_LAST_DT = 0, 1
 RI_INIT, RI_SAMPLES, RI_GAPS, RI_LAST_STEP = 0, 1, 2, 3
+
+
+@nb.njit(**JIT)
+def lowpass_velocity(q: np.ndarray, periods: int, period_s: float, alpha: float, max_gap: int, started: np.ndarray,
+                     q_prev: np.ndarray, qd: np.ndarray) -> None:
+    """:class:`~.velocity.VelocityFilter`'s update: the backward difference over ``periods`` · T, then
+    qd += α (q̇_raw − qd); restart (qd = 0) on the first sample, after a gap (> ``max_gap``) or for
+    ``periods`` ≤ 0. ``started`` (1,) int64. The same operations in the same order as the numpy form."""
+    n = q.shape[0]
+    if started[0] == 0 or periods <= 0 or periods > max_gap:
+        for i in range(n):
+            q_prev[i] = q[i]
+            qd[i] = 0.0
+        started[0] = 1
+        return
+    h = 1.0 / (periods * period_s)
+    for i in range(n):
+        raw = (q[i] - q_prev[i]) * h
+        raw -= qd[i]
+        raw *= alpha
+        qd[i] += raw
+        q_prev[i] = q[i]
 
 
 @nb.njit(**JIT)

@@ -54,26 +54,17 @@ class VelocityFilter:
         self.max_gap = max_gap
         self.qd = np.zeros(n)
         self._q_prev = np.zeros(n)
-        self._raw = np.zeros(n)
-        self._started = False
+        self._started = np.zeros(1, dtype=np.int64)  # 0 until the first sample (and after a reset)
 
     def reset(self) -> None:
-        self._started = False
+        self._started[0] = 0
         self.qd[:] = 0.0
 
     def update(self, q: np.ndarray, periods: int = 1) -> np.ndarray:
-        """Feed the position measured ``periods`` sample periods after the previous one."""
-        if not self._started or periods <= 0 or periods > self.max_gap:
-            self._q_prev[:] = q
-            self.qd[:] = 0.0
-            self._started = True
-            return self.qd
-        np.subtract(q, self._q_prev, out=self._raw)
-        self._raw *= 1.0 / (periods * self.period_s)
-        self._raw -= self.qd
-        self._raw *= self.alpha
-        self.qd += self._raw
-        self._q_prev[:] = q
+        """Feed the position measured ``periods`` sample periods after the previous one (one compiled
+        call: :func:`~anycontact.common.estimation.kernels.lowpass_velocity`)."""
+        kern.lowpass_velocity(np.asarray(q, dtype=float), int(periods), self.period_s, self.alpha, self.max_gap,
+                              self._started, self._q_prev, self.qd)
         return self.qd
 
 
