@@ -55,6 +55,9 @@ class VelocityFilter:
         self.qd = np.zeros(n)
         self._q_prev = np.zeros(n)
         self._started = np.zeros(1, dtype=np.int64)  # 0 until the first sample (and after a reset)
+        # load (or compile) the kernel now, at setup, on scratch arrays: never in a service's first cycle
+        kern.lowpass_velocity(np.zeros(n), 1, self.period_s, self.alpha, max_gap, np.zeros(1, dtype=np.int64),
+                              np.zeros(n), np.zeros(n))
 
     def reset(self) -> None:
         self._started[0] = 0
