@@ -148,7 +148,8 @@ def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> No
     out, raws = np.array(out[200:]), np.array(raws[200:])
     ratio = out.std(axis=0) / raws.std(axis=0)
     assert abs(ratio[0] - 1.0) < 1e-9  # σ ≥ σ_ref: as it came
-    assert ratio[1] < 0.8 and ratio[2] < 0.7, ratio
+    # the gate stays shut for noise: 0.59 along σ = 5 cm (its earlier soft opening, exponent 4: 0.68)
+    assert ratio[1] < 0.8 and ratio[2] < 0.63, ratio
     np.testing.assert_allclose(out.mean(axis=0), F, atol=0.05)
     # without the gate the same filter quiets more (the price of passing real changes at once)
     state2 = np.zeros(3)
@@ -156,7 +157,7 @@ def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> No
     for k, x in enumerate(raws):
         kern.smooth_force(x, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 0.0, k == 0, state2)
         quiet.append(state2.copy())
-    assert np.std(np.array(quiet)[200:, 2]) < out[:, 2].std()
+    assert np.std(np.array(quiet)[200:, 2]) < out[:, 2].std() < 1.75 * np.std(np.array(quiet)[200:, 2])
     # a 20 N step along the weakest direction: through at once (gate 3 x 0.4 N)
     raw[:] = F + np.array([0.0, 0.0, 20.0])
     kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, False, state)

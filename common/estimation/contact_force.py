@@ -52,10 +52,13 @@ on top of eq. (7), both for the single-contact case that the controller acts on:
   the time constant that brings its noise c_r/σ_i down to c_r/σ_ref (a direction as well
   conditioned as σ_ref); a change of the raw estimate larger than ``smoothing_gate`` times that
   direction's noise c_r/σ_i (``smoothing_noise`` = c_r) passes at once, so a push still arrives
-  with the residual's own rise time. In the world frame this tracks a constant force exactly
-  while the basis turns. Defaults σ_ref = 0.2 m, τ_max = 0.15 s, gate 3: stronger settings
-  quiet more but slow the force loop of the experiments on weak directions (force-compatible's
-  regulation on link 5 failed its 0.5 N check at σ_ref = 0.25 m, τ_max = 0.2 s).
+  with the residual's own rise time; the gate opens as (step / (gate · noise))¹⁶, i.e. it stays
+  shut for noise excursions (an exponent of 4 opened it by 20 % at 2× the noise, and the smoothed
+  noise of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). In the world
+  frame this tracks a constant force exactly while the basis turns. Defaults σ_ref = 0.2 m,
+  τ_max = 0.15 s, gate 3: stronger settings quiet more but slow the force loop of the
+  experiments on weak directions (force-compatible's regulation on link 5 failed its 0.5 N check
+  at σ_ref = 0.25 m, τ_max = 0.2 s).
 
 Also returned: the fit error e = r - A F̂ [Nm], the part of the residual the contact model does
 not explain (large when the point or link is wrong, or a second contact is missing).

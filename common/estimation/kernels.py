@@ -387,7 +387,9 @@ def smooth_force(raw: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: 
     with time constant τ_i = min(τ_max, τ_r ((σ_ref/σ_i)² − 1)) (0 for σ_i ≥ σ_ref: no lag),
     opened towards a plain copy of ``raw`` when the step e_i = (raw − state)·v_i is large against
     that direction's expected noise n_i = ``noise``/σ_i [N]: gain g + (1 − g) min(1, (|e_i| /
-    (``gate`` n_i))⁴), so a real change passes at once and only noise is smoothed. Components
+    (``gate`` n_i))¹⁶), so a real change passes at once and only noise is smoothed (with the
+    exponent 4 of before, a 2 n_i noise excursion opened the gate by 20 %, and the smoothed noise
+    of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). Components
     outside the span of those directions are dropped. ``start``: state = raw. ``state`` (3,) [N]
     is the output, world frame."""
     if start:
@@ -412,6 +414,8 @@ def smooth_force(raw: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: 
                     u = abs(s_raw - s_state) * sg / (gate * noise)
                     u = u * u
                     u = u * u
+                    u = u * u
+                    u = u * u  # u¹⁶: shut for noise (0.2 % open at 2/3 of the gate), open above the gate
                     g += (1.0 - g) * (u if u < 1.0 else 1.0)
         coef = s_state + g * (s_raw - s_state)
         new[0] += v0 * coef
