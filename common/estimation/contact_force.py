@@ -23,7 +23,8 @@ no smoothing that still lets a push settle within ~0.3 s brings that below the i
 (p95): such directions are reported unobservable rather than noisy. Measured on the generated
 pushes of ``anycontact bench estimator --accuracy`` (48 moving, 48 static): σ_min = 5 / 6 / 7 cm
 pass 39 / 41 / 45 moving and 46 / 47 / 48 static pushes, with 8 / 10 / 13 and 15 / 17 / 19 of
-them at rank < 3. Points close to a joint axis (a link-4 point near the elbow, σ_3 = 0.5-6 cm)
+them at rank < 3 (with the smoothing gate's earlier exponent 4; 7 cm passes 46 moving with 16).
+Points close to a joint axis (a link-4 point near the elbow, σ_3 = 0.5-6 cm)
 therefore give rank 2 (rank 1 very close to a stretched elbow): F̂ has no component along the
 direction that would turn A4 with a lever arm under 7 cm, the estimate says so (``rank``,
 ``basis``, ``sigma``), and the controller acts only on what is observable. Contacts on links 1-3
