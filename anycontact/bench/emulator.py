@@ -170,8 +170,7 @@ def profile(seconds: float, period: float, scenario: str | None, integrator: str
         (emu.setpoints, "from_command", "period targets from the command"),
         (emu.human, "update", "virtual human: contacts, visuals"),
         (emu.integrator, "integrate", f"integrator ({integrator}): torque loop, human forces, physics"),
-        (emu.limits, "check", "limit monitor"),
-        (emu.builder, "measure", "measurement: sensors, nominal model, residual, TCP wrench"),
+        (emu.builder, "measure", "limit check, measurement: sensors, nominal model, residual, TCP wrench"),
     ]
     for obj, name, key in parts:
         wrap(obj, name, key)

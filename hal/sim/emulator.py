@@ -139,6 +139,7 @@ class LwrEmulator:
         self.truth = GroundTruthProbe(self.arm, self.human, self.mass_scale)
         self.checker = CommandCheck(p, self.period)
         self.limits = LimitMonitor(p)
+        self._limit_bounds = (self.limits.lo, self.limits.hi)
         self.setpoints = KrcSetpoints(p, cfg, self.controller, self._n_ticks)
         # sensors
         enc_res = p.encoder_resolution if cfg.encoder_resolution is None else cfg.encoder_resolution
@@ -261,13 +262,8 @@ class LwrEmulator:
         self._integrate()
         self.time = round(self.time + self.period, 9)
         self._seq = (self._seq + 1) & 0xFFFF
-        # 6. safety
-        if not self.arm.braked:
-            arm = self.arm
-            err, reason = self.limits.check(arm.q, arm.qd, arm.tau_J)
-            if err:
-                self._brake_stop(err, reason)
-        self._fill_measurement()
+        # 6. safety (in the measurement's compiled call) and 7. MSR_k+1
+        self._fill_measurement(check_limits=not self.arm.braked)
         return self._msr
 
     def record_answer(self, answer_latency_s: float | None, command: Command | None = None) -> bool:
@@ -403,13 +399,17 @@ class LwrEmulator:
             self.arm.clear_external()
             self._external_on = False
 
-    def _fill_measurement(self) -> None:
+    def _fill_measurement(self, check_limits: bool = False) -> None:
+        """MSR_k+1; with ``check_limits`` the limit monitor checks the true state first (in the same
+        compiled call) and a violation brake-stops the arm before the measurement is taken."""
         if self._spare is not None:  # write MSR_k+1 into the back buffer; MSR_k stays as it was handed out
             self._msr, self._spare = self._spare, self._msr
-        m, arm, b, sp = self._msr, self.arm, self.builder, self.setpoints
-        b.measure(m, arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, self.time, sp.cmd_jnt_pos, self.rng, self._m_diag)
-        cart = self.state == _CMD and self.strategy == _CARTESIAN
-        b.commanded(m, sp.cmd_jnt_pos, sp.offset, sp.cart_offset if cart else None)
+        m = self._msr
+        if not self._measure(m, check_limits):
+            arm = self.arm
+            err, reason = self.limits.check(arm.q, arm.qd, arm.tau_J)  # which limit (the slow path)
+            self._brake_stop(err, reason)
+            self._measure(m, False)
         # -- interface
         link = self.link
         m.send_seq = self._seq
@@ -425,12 +425,18 @@ class LwrEmulator:
         m.control = _CONTROL.get(self.strategy, _OTHER) if self.power else _OTHER
         m.error = self.error
         m.warning = 1 if link.quality < _OK else 0
-        ki = m.krl.int
-        ki[:] = 0
-        self.program.write_outputs(ki)
-        m.krl.real[:] = 0.0
+        self.program.write_outputs(m.krl.int)  # the ints and reals were zeroed by _measure
         m.krl.bool_bits = 0
         m.recv_ns = 0
+
+    def _measure(self, m: Measurement, check_limits: bool) -> bool:
+        """The measurement's physical and commanded fields (:meth:`MeasurementBuilder.measure`); False
+        (nothing measured) when ``check_limits`` and the true state violates a limit."""
+        arm, sp = self.arm, self.setpoints
+        cart = sp.cart_offset if self.state == _CMD and self.strategy == _CARTESIAN else None
+        return self.builder.measure(m, arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, self.time, sp.cmd_jnt_pos, self.rng,
+                                    self._m_diag, (sp.cmd_jnt_pos, sp.offset, cart),
+                                    self._limit_bounds if check_limits else None)  # fmt: skip
 
 
 def compile_kernels() -> None:

@@ -23,7 +23,7 @@
   :meth:`anycontact.hal.interface.Measurement.mirrored_cart_pos` undoes it);
 * ``temperature``: first-order drive heating, T' = (T_amb + 40 K (τ_m/τ_max)² − T)/600 s (ASSUMED);
 * interface fields (``timestamp``, ``state``, ``quality``, ``stats``, ``power``, ``control``,
-  ``error``, ``warning``, ``krl.int``) are written by :meth:`MeasurementBuilder.interface`.
+  ``error``, ``warning``, ``krl.int``) are written by :meth:`anycontact.hal.sim.emulator.LwrEmulator._fill_measurement`.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
 from anycontact.hal.interface import IDENTITY_FRAME, MSR_FLOAT_FIELDS, Measurement, float_offsets
 from anycontact.hal.sim import rigid_body as rb
+from anycontact.hal.sim.safety import within_limits
 
 #: λ of the damped least-squares TCP wrench estimate [Nm²]
 TCP_DLS_LAMBDA = 1e-6
@@ -50,6 +51,8 @@ MSR_TEMP, MSR_POS, MSR_CART = MSR_OFFSETS["temperature"], MSR_OFFSETS["msr_jnt_p
 MSR_CMD_CART, MSR_TRQ = MSR_OFFSETS["cmd_cart_pos"], MSR_OFFSETS["msr_jnt_trq"]
 MSR_JAC, MSR_MASS, MSR_GRAV = MSR_OFFSETS["jacobian"], MSR_OFFSETS["mass_matrix"], MSR_OFFSETS["gravity"]
 MSR_EXT, MSR_EXT_TCP = MSR_OFFSETS["est_ext_jnt_trq"], MSR_OFFSETS["est_ext_tcp_ft"]
+MSR_CMD_POS, MSR_CMD_OFF = MSR_OFFSETS["cmd_jnt_pos"], MSR_OFFSETS["cmd_jnt_pos_fri_offset"]
+MSR_CMD_CART_OFF = MSR_OFFSETS["cmd_cart_pos_fri_offset"]
 
 
 @nb.njit(cache=True)
@@ -158,6 +161,35 @@ def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_no
     dls_wrench(J_fri, ext, TCP_DLS_LAMBDA, floats[MSR_EXT_TCP : MSR_EXT_TCP + 6])
 
 
+@nb.njit(cache=True)
+def period_end_kernel(check, lo, hi, cmd_jnt_pos, offset, cart_offset, krl_int, krl_real, chain, gravity, flange_z, q,
+                      qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise, trq_noise, q_cmd, tau_m, tau_max,
+                      ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd, m_diag, R, o, w, c, Iw, work, t,
+                      ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f, res_state_i):  # fmt: skip
+    """The period's end in one compiled call: with ``check``, the KRC's limit check of the true state
+    (:func:`anycontact.hal.sim.safety.within_limits` on ``lo``/``hi``) first — a violation returns
+    False at once and changes nothing, so the caller can brake-stop and call again with
+    ``check=False``; then :func:`measurement_kernel` (its arguments from ``chain`` on), the commanded
+    fields (cmdJntPos, its FRI offset, the 12 of cmdCartPosFriOffset) into ``floats`` and the KRL
+    channel's ints and reals zeroed (the program writes its outputs after). True when measured."""
+    if check and not within_limits(q, qd, tau_J, lo, hi):
+        return False
+    measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise,
+                       trq_noise, q_cmd, tau_m, tau_max, ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd,
+                       m_diag, R, o, w, c, Iw, work, t, ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                       res_state_i)  # fmt: skip
+    for i in range(cmd_jnt_pos.shape[0]):
+        floats[MSR_CMD_POS + i] = cmd_jnt_pos[i]
+        floats[MSR_CMD_OFF + i] = offset[i]
+    for i in range(12):
+        floats[MSR_CMD_CART_OFF + i] = cart_offset[i]
+    for i in range(krl_int.shape[0]):
+        krl_int[i] = 0
+    for i in range(krl_real.shape[0]):
+        krl_real[i] = 0.0
+    return True
+
+
 class MeasurementBuilder:
     """Fills a :class:`Measurement` from the arm's state (module docstring). One per emulator."""
 
@@ -194,6 +226,8 @@ class MeasurementBuilder:
         self.temperature = np.full(n, params.temperature_ambient)
         self._ctqd = np.zeros(n)
         self._residual_arrays = self.residual.kernel_arrays()
+        self._identity = IDENTITY_FRAME.copy()  # writable: one compiled specialisation for both cases
+        self._no_limits = np.zeros(3 * n)
 
     def reset(self) -> None:
         self.residual.reset()
@@ -201,32 +235,41 @@ class MeasurementBuilder:
         self.temperature[:] = self.params.temperature_ambient
 
     def measure(self, m: Measurement, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray, tau_m: np.ndarray,
-                time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray) -> None:
+                time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray,
+                commanded: tuple[np.ndarray, np.ndarray, np.ndarray | None],
+                limits: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
         """The period's physical fields: msrJntPos (noise, quantisation), msrJntTrq (bias, noise), the
         nominal model at msrJntPos (massMatrix, gravity, msrCartPos, jacobian; its diagonal into
         ``m_diag``), cmdCartPos at ``q_cmd``, the drive temperatures (compiled, one call:
-        :func:`measurement_kernel`, which also advances the KRC's residual and its TCP wrench).
+        :func:`period_end_kernel`, which also advances the KRC's residual and its TCP wrench).
 
         ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true joint torques and
-        ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s]."""
+        ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s].
+        ``commanded`` = (cmdJntPos, its FRI offset, cmdCartPosFriOffset or None = identity) fills
+        those fields too (in the same call), and the KRL channel's ints and
+        reals are zeroed.
+        ``limits`` = (lo, hi) of :class:`~anycontact.hal.sim.safety.LimitMonitor`: the true state is
+        checked first and a violation returns False with nothing measured or advanced (the caller
+        stops the arm and measures again without ``limits``); otherwise True."""
         if rng is not self._bank_rng or self._bank_row == NOISE_BANK_PERIODS:
             rng.standard_normal(out=self._bank)  # the next periods' draws, in the order they are used
             self._bank_rng, self._bank_row = rng, 0
         row = self._bank_row
-        self._bank_row = row + 1
         mod = self.model
         R, o, w, c = self._kin
         p = self.params
-        measurement_kernel(
+        check = limits is not None
+        lo, hi = limits if check else (self._no_limits, self._no_limits)
+        cmd_pos, off, cart = commanded
+        if cart is None:
+            cart = self._identity
+        ok = period_end_kernel(
+            check, lo, hi, cmd_pos, off, cart, m.krl.int, m.krl.real,
             self.chain, p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res,
             self.trq_bias, self._noise, self.trq_noise, q_cmd, tau_m, self.tau_max, p.temperature_ambient, self.period,
             self.temperature, m.floats, self._q, self._qd, mod.M, mod.g, self._pose, self._pose_cmd, m_diag,
             R, o, w, c, self._Iw, self._work, float(time), self._ctqd, *self._residual_arrays,
         )  # fmt: skip
-
-    def commanded(
-        self, m: Measurement, cmd_jnt_pos: np.ndarray, offset: np.ndarray, cart_offset: np.ndarray | None
-    ) -> None:
-        m.cmd_jnt_pos[:] = cmd_jnt_pos
-        m.cmd_jnt_pos_fri_offset[:] = offset
-        m.cmd_cart_pos_fri_offset[:] = IDENTITY_FRAME if cart_offset is None else cart_offset
+        if ok:
+            self._bank_row = row + 1
+        return ok

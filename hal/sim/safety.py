@@ -40,11 +40,12 @@ class LimitMonitor:
         self.n = n
         self.q_min, self.q_max = np.array(params.q_min), np.array(params.q_max)
         self.qd_max = np.array(params.qd_max)
-        self._lo = np.concatenate([self.q_min, -self.qd_max, -np.asarray(params.tau_max)])
-        self._hi = np.concatenate([self.q_max, self.qd_max, np.asarray(params.tau_max)])
+        #: [q_min, −q̇_max, −τ_max] and [q_max, q̇_max, τ_max]: the bounds of :func:`within_limits`
+        self.lo = np.concatenate([self.q_min, -self.qd_max, -np.asarray(params.tau_max)])
+        self.hi = np.concatenate([self.q_max, self.qd_max, np.asarray(params.tau_max)])
 
     def check(self, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray) -> tuple[int, str]:
-        if within_limits(q, qd, tau_J, self._lo, self._hi):  # fast path: one compiled comparison
+        if within_limits(q, qd, tau_J, self.lo, self.hi):  # fast path: one compiled comparison
             return 0, ""
         if np.any(q < self.q_min) or np.any(q > self.q_max):
             return ERR_POSITION_LIMIT, "joint position limit"
