@@ -63,6 +63,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import mujoco
+import numba as nb
 import numpy as np
 
 from anycontact.common.compat import tomllib
@@ -455,6 +456,51 @@ def validate_scenario(scenario: Scenario, params: RobotParams, q: np.ndarray | N
     return checks
 
 
+#: :func:`place_hand`'s state: the placed hand centre (3) and direction (3); results
+PLACED_SIZE = 6
+PLACED_NOTHING, PLACED_MOVED, PLACED_NEW_DIRECTION = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def place_hand(h0, h1, h2, d, placed, mocap_pos, hand_i, forearm_i, hand_pos, forearm_pos):
+    """Put the hand centre at (h0, h1, h2) [m, world] and the forearm's axis start half a hand radius
+    behind it along −``d`` (:func:`forearm_segment`), into ``hand_pos``, ``forearm_pos`` (in place) and
+    the mocap rows ``hand_i``, ``forearm_i`` of ``mocap_pos`` (−1 = no such body). ``placed`` holds
+    what was placed last (NaN after a reset): PLACED_NOTHING when neither moved (nothing written),
+    PLACED_NEW_DIRECTION when ``d`` changed (the caller sets the forearm's orientation), else PLACED_MOVED."""
+    new_dir = not (d[0] == placed[3] and d[1] == placed[4] and d[2] == placed[5])
+    if not new_dir and h0 == placed[0] and h1 == placed[1] and h2 == placed[2]:
+        return PLACED_NOTHING
+    placed[0], placed[1], placed[2] = h0, h1, h2
+    if new_dir:
+        placed[3], placed[4], placed[5] = d[0], d[1], d[2]
+    b = 0.5 * HAND_RADIUS
+    hand_pos[0], hand_pos[1], hand_pos[2] = h0, h1, h2
+    forearm_pos[0], forearm_pos[1], forearm_pos[2] = h0 - d[0] * b, h1 - d[1] * b, h2 - d[2] * b
+    if hand_i >= 0:
+        for k in range(3):
+            mocap_pos[hand_i, k] = hand_pos[k]
+    if forearm_i >= 0:
+        for k in range(3):
+            mocap_pos[forearm_i, k] = forearm_pos[k]
+    return PLACED_NEW_DIRECTION if new_dir else PLACED_MOVED
+
+
+@nb.njit(cache=True)
+def place_touching_hand(xmat, body, normal_hand, point, d, last_hand, placed, mocap_pos, hand_i, forearm_i, hand_pos,
+                        forearm_pos):  # fmt: skip
+    """The hand touching ``point`` [m, world]: centre = point + R ``normal_hand`` (R = row-major
+    ``xmat[body]``, the link's rotation now; ``normal_hand`` = the link-frame normal × hand radius),
+    kept in ``last_hand``, then :func:`place_hand`."""
+    r = xmat[body]
+    n0, n1, n2 = normal_hand[0], normal_hand[1], normal_hand[2]
+    h0 = r[0] * n0 + r[1] * n1 + r[2] * n2 + point[0]
+    h1 = r[3] * n0 + r[4] * n1 + r[5] * n2 + point[1]
+    h2 = r[6] * n0 + r[7] * n1 + r[8] * n2 + point[2]
+    last_hand[0], last_hand[1], last_hand[2] = h0, h1, h2
+    return place_hand(h0, h1, h2, d, placed, mocap_pos, hand_i, forearm_i, hand_pos, forearm_pos)
+
+
 class ActiveContact:
     """Run-time state of one contact: its point and normal on the link and its current force."""
 
@@ -473,6 +519,7 @@ class ActiveContact:
         # plain floats for the per-period hand placement (a numpy call costs far more than the arithmetic)
         self.normal_hand = tuple(float(x) * HAND_RADIUS for x in normal_link)  # hand radius along the normal
         self.direction = tuple(float(x) for x in spec.direction)
+        self.normal_hand_array = np.array(self.normal_hand)  # the same for the compiled placement
 
 
 class VirtualHuman:
@@ -505,13 +552,18 @@ class VirtualHuman:
         self._last_visual_hand: np.ndarray | None = None  # hand centre at the last touch
         self._last_visual_dir = np.array([0.0, 1.0, 0.0])
         self._parked_dir = np.array([0.0, 1.0, 0.0])
-        self._placed_hand: tuple[float, float, float] | None = None  # what the mocap bodies show now
-        self._placed_dir: tuple[float, float, float] | None = None
+        # what the mocap bodies show now: hand centre, direction [m, unit]; NaN = nothing placed yet
+        self._placed = np.full(PLACED_SIZE, np.nan)
         self._last_dir_source: np.ndarray | None = None  # the array _last_visual_dir was copied from
         # views on MjData's arrays, taken once (each attribute access builds a new numpy view)
         self._xmat, self._mocap_pos, self._mocap_quat = arm.data.xmat, arm.data.mocap_pos, arm.data.mocap_quat
         self.load_checks: list[ContactCheck] = []
         self.geometry_problems: list[str] = []
+        # load the compiled hand placement now (numba's cache), not in a real-time run's first push
+        z3, scratch = np.zeros(3), np.full(PLACED_SIZE, np.nan)
+        place_touching_hand(self._xmat, 0, z3, z3, self._parked_dir, np.zeros(3), scratch, np.zeros((1, 3)), -1, -1,
+                            np.zeros(3), np.zeros(3))  # fmt: skip
+        place_hand(0.0, 0.0, 0.0, self._parked_dir, scratch, np.zeros((1, 3)), -1, -1, np.zeros(3), np.zeros(3))
 
     @staticmethod
     def _mocap_id(m: mujoco.MjModel, name: str) -> int:
@@ -523,7 +575,7 @@ class VirtualHuman:
         self.active.clear()
         self._next = 0
         self._last_visual_hand = None
-        self._placed_hand = self._placed_dir = None
+        self._placed[:] = np.nan
         self._last_dir_source = None
         self.geometry_problems = []
         self.load_checks = []
@@ -626,50 +678,34 @@ class VirtualHuman:
 
     def _place_touching(self, a: ActiveContact) -> None:
         """The hand on contact ``a`` (hand_centre(point, R n) with the link's rotation R now), the
-        forearm behind it: the every-period case of :meth:`_place_visuals`, in plain floats."""
-        r = self._xmat[self.arm.link_body_ids[a.link - 1]].tolist()  # R row-major
-        n0, n1, n2 = a.normal_hand
-        p0, p1, p2 = a.point_world.tolist()
-        h0 = r[0] * n0 + r[1] * n1 + r[2] * n2 + p0
-        h1 = r[3] * n0 + r[4] * n1 + r[5] * n2 + p1
-        h2 = r[6] * n0 + r[7] * n1 + r[8] * n2 + p2
+        forearm behind it: the every-period case of :meth:`_place_visuals`, one compiled call."""
         if self._last_visual_hand is None:
             self._last_visual_hand = np.zeros(3)
-        self._last_visual_hand[:] = (h0, h1, h2)
         d = a.spec.direction
         if d is not self._last_visual_dir and d is not self._last_dir_source:  # a new direction: keep a copy
             self._last_visual_dir = d.copy()
             self._last_dir_source = d
-        self._set_mocap_at(h0, h1, h2, d, a.direction)
+        moved = place_touching_hand(self._xmat, self.arm.link_body_ids[a.link - 1], a.normal_hand_array, a.point_world,
+                                    d, self._last_visual_hand, self._placed, self._mocap_pos, self._hand_mocap,
+                                    self._forearm_mocap, self.hand_pos, self.forearm_pos)  # fmt: skip
+        if moved == PLACED_NEW_DIRECTION:
+            self._orient(d)
 
     def _set_mocap(self, hand: np.ndarray, d: np.ndarray) -> None:
-        """:meth:`_set_mocap_at` for a hand centre and direction given as arrays."""
-        self._set_mocap_at(float(hand[0]), float(hand[1]), float(hand[2]), d, (float(d[0]), float(d[1]), float(d[2])))
+        """Place the hand centre at ``hand`` and the forearm behind it along −``d`` (skipped when nothing moved)."""
+        moved = place_hand(hand[0], hand[1], hand[2], d, self._placed, self._mocap_pos, self._hand_mocap,
+                           self._forearm_mocap, self.hand_pos, self.forearm_pos)  # fmt: skip
+        if moved == PLACED_NEW_DIRECTION:
+            self._orient(d)
 
-    def _set_mocap_at(self, h0: float, h1: float, h2: float, d: np.ndarray, dd: tuple[float, float, float]) -> None:
-        """Place the hand centre at (h0, h1, h2) and the forearm behind it along −``d`` (``dd`` = ``d``
-        as floats); skipped when nothing moved."""
-        new_dir = dd != self._placed_dir
-        if not new_dir and (h0, h1, h2) == self._placed_hand:
-            return  # nothing moved (parked hand): skip the work
-        if new_dir:
-            self.forearm_quat = _quat_z_to(-np.asarray(d, dtype=float))
-            self._placed_dir = dd
-        self._placed_hand = (h0, h1, h2)
-        # new arrays, never in place: a caller may hold the previous ones
-        self.hand_pos = hp = np.array(self._placed_hand)
-        # forearm_segment(hand, d)[0]: the forearm's axis starts half a hand radius behind the centre
-        b = 0.5 * HAND_RADIUS
-        self.forearm_pos = fp = np.array((h0 - dd[0] * b, h1 - dd[1] * b, h2 - dd[2] * b))
+    def _orient(self, d: np.ndarray) -> None:
+        """The forearm's orientation for a new direction ``d`` (the hand's never changes); a reset
+        clears the placed direction, so it is set again after one."""
+        self.forearm_quat = _quat_z_to(-np.asarray(d, dtype=float))
         if self._hand_mocap >= 0:
-            self._mocap_pos[self._hand_mocap] = hp
+            self._mocap_quat[self._hand_mocap] = self.hand_quat
         if self._forearm_mocap >= 0:
-            self._mocap_pos[self._forearm_mocap] = fp
-        if new_dir:  # the orientations change only with the direction (a reset clears _placed_dir)
-            if self._hand_mocap >= 0:
-                self._mocap_quat[self._hand_mocap] = self.hand_quat
-            if self._forearm_mocap >= 0:
-                self._mocap_quat[self._forearm_mocap] = self.forearm_quat
+            self._mocap_quat[self._forearm_mocap] = self.forearm_quat
 
     # -- per physics step ----------------------------------------------------------------------
     def apply(self, t: float) -> None:
