@@ -120,6 +120,7 @@ class CompiledIntegrator:
         self.hout = np.zeros((MAX_CONTACTS, 6))
         self.ws = pk.Workspace(n)
         self._args: list[tuple | None] = [None] * (MAX_CONTACTS + 1)  # run_period's arguments per contact count
+        self._loaded: list = []  # the contacts whose rows ``hc`` holds (their point/force: views on ``hout``)
         self.reset()
         # load the compiled period now (numba's cache: 0.1-0.3 s on this machine kind), not in the first
         # period of a real-time run; with no ticks it only sets arm.tau_J from the current state
@@ -153,7 +154,8 @@ class CompiledIntegrator:
         return r_fric, aref, m_rotor
 
     def reset(self) -> None:
-        self._loaded: list = []  # the contacts whose rows ``hc`` holds
+        self._release_contacts([])
+        self._loaded = []
         # after ElasticArm.set_state the kinematics in mj_data are those of the current state
         self.qpos_prev[:] = self.qpos
         self.qvel_prev[:] = self.qvel
@@ -167,11 +169,9 @@ class CompiledIntegrator:
                 raise ValueError(f"more than {MAX_CONTACTS} simultaneous human contacts")
             self._load_contacts(active)
         # the switches as plain scalars (the kernel stores them): no numpy item writes per period
+        # the active contacts' point_world / force_world are views on hout's rows (_load_contacts): the
+        # kernel's contact points and forces reach them without a copy
         pk.run_period(t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0, *self._args_for(nc))
-        for k in range(nc):
-            a = active[k]
-            a.point_world[:] = self.hout[k, 0:3]
-            a.force_world[:] = self.hout[k, 3:6]
         # mj_data's kinematics as after mj_step: those of the last step's start (run_period left
         # qpos at it and the period's end in _qpos_end)
         mujoco.mj_kinematics(arm.model, arm.data)
@@ -194,6 +194,12 @@ class CompiledIntegrator:
             ws.ws, ws.cs, ws.M, ws.work, ws.Iw, ws.vec, ws.big, arm.tau_J, arm.sensor_bias, self._qpos_end,
         )  # fmt: skip
 
+    def _release_contacts(self, keep: list) -> None:
+        """Own arrays (copies of the views on ``hout``) for the loaded contacts not in ``keep``."""
+        for a in self._loaded:
+            if not any(a is b for b in keep):
+                a.point_world, a.force_world = a.point_world.copy(), a.force_world.copy()
+
     def _loaded_are(self, active: list) -> bool:
         """Whether ``hc`` holds exactly these contacts (a contact's row never changes while it is
         active, so the rows are written only when the set changes)."""
@@ -201,9 +207,16 @@ class CompiledIntegrator:
         return len(loaded) == len(active) and all(map(operator.is_, loaded, active))
 
     def _load_contacts(self, active: list) -> None:
+        """Write the rows of ``hc`` for ``active`` and make each contact's ``point_world`` and
+        ``force_world`` views on its row of ``hout`` (their values kept); a contact that is no longer
+        loaded gets its own arrays back (copies), so a later contact's row never shows through it."""
+        values = [(a.point_world.copy(), a.force_world.copy()) for a in active]
+        self._release_contacts(active)
         self._loaded = list(active)  # references, so an identity cannot be reused by a new contact
-        hc = self.hc
+        hc, hout = self.hc, self.hout
         for k, a in enumerate(active):
+            hout[k, 0:3], hout[k, 3:6] = values[k]
+            a.point_world, a.force_world = hout[k, 0:3], hout[k, 3:6]
             s = a.spec
             row = hc[k]
             row[pk.HC_LINK] = a.link
