@@ -139,7 +139,6 @@ class LwrEmulator:
         self.truth = GroundTruthProbe(self.arm, self.human, self.mass_scale)
         self.checker = CommandCheck(p, self.period)
         self.limits = LimitMonitor(p)
-        self._limit_bounds = (self.limits.lo, self.limits.hi)
         self.setpoints = KrcSetpoints(p, cfg, self.controller, self._n_ticks)
         # sensors
         enc_res = p.encoder_resolution if cfg.encoder_resolution is None else cfg.encoder_resolution
@@ -151,6 +150,7 @@ class LwrEmulator:
         self._msr = Measurement()
         self._spare: Measurement | None = None  # the back buffer (double_buffer_measurements)
         self._last_cmd = Command()
+        self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
         self.reset()
 
@@ -435,8 +435,7 @@ class LwrEmulator:
         arm, sp = self.arm, self.setpoints
         cart = sp.cart_offset if self.state == _CMD and self.strategy == _CARTESIAN else None
         return self.builder.measure(m, arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, self.time, sp.cmd_jnt_pos, self.rng,
-                                    self._m_diag, (sp.cmd_jnt_pos, sp.offset, cart),
-                                    self._limit_bounds if check_limits else None)  # fmt: skip
+                                    self._m_diag, (sp.cmd_jnt_pos, sp.offset, cart), check_limits)  # fmt: skip
 
 
 def compile_kernels() -> None:

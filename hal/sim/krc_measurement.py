@@ -161,24 +161,68 @@ def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_no
     dls_wrench(J_fri, ext, TCP_DLS_LAMBDA, floats[MSR_EXT_TCP : MSR_EXT_TCP + 6])
 
 
+def scratch_size(n: int) -> int:
+    """Floats of :func:`measurement_scratch`'s buffer for ``n`` joints."""
+    return 4 * n + 24 + 9 * n + 3 * 3 * n + 9 * n + (n + 1) * 16
+
+
 @nb.njit(cache=True)
-def period_end_kernel(check, lo, hi, cmd_jnt_pos, offset, cart_offset, krl_int, krl_real, chain, gravity, flange_z, q,
-                      qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise, trq_noise, q_cmd, tau_m, tau_max,
-                      ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd, m_diag, R, o, w, c, Iw, work, t,
-                      ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f, res_state_i):  # fmt: skip
+def measurement_scratch(buf, n):
+    """The measurement's work arrays as views on one buffer of :func:`scratch_size` floats (one argument
+    instead of twelve: each array argument of a compiled call costs its own type dispatch per call):
+    noise, q_msr, qd_out, ctqd (n); pose, pose_cmd (3, 4); R (n, 3, 3); o, w, c (n, 3); Iw (n, 3, 3);
+    work (n + 1, 16)."""
+    k = 0
+    noise = buf[k : k + n]
+    k += n
+    q_msr = buf[k : k + n]
+    k += n
+    qd_out = buf[k : k + n]
+    k += n
+    ctqd = buf[k : k + n]
+    k += n
+    pose = buf[k : k + 12].reshape((3, 4))
+    k += 12
+    pose_cmd = buf[k : k + 12].reshape((3, 4))
+    k += 12
+    R = buf[k : k + 9 * n].reshape((n, 3, 3))
+    k += 9 * n
+    o = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    w = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    c = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    Iw = buf[k : k + 9 * n].reshape((n, 3, 3))
+    k += 9 * n
+    work = buf[k : k + (n + 1) * 16].reshape((n + 1, 16))
+    return noise, q_msr, qd_out, ctqd, pose, pose_cmd, R, o, w, c, Iw, work
+
+
+@nb.njit(cache=True)
+def period_end_kernel(check, consts, scratch, cmd_jnt_pos, offset, cart_offset, krl_int, krl_real, chain, gravity,
+                      flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_noise, q_cmd, tau_m, ambient, dt, T,
+                      floats, M, g, m_diag, t, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                      res_state_i):  # fmt: skip
     """The period's end in one compiled call: with ``check``, the KRC's limit check of the true state
-    (:func:`anycontact.hal.sim.safety.within_limits` on ``lo``/``hi``) first — a violation returns
-    False at once and changes nothing, so the caller can brake-stop and call again with
-    ``check=False``; then :func:`measurement_kernel` (its arguments from ``chain`` on), the commanded
-    fields (cmdJntPos, its FRI offset, the 12 of cmdCartPosFriOffset) into ``floats`` and the KRL
-    channel's ints and reals zeroed (the program writes its outputs after). True when measured."""
+    (:func:`anycontact.hal.sim.safety.within_limits`) first — a violation returns False at once and
+    changes nothing, so the caller can brake-stop and call again with ``check=False``; then
+    :func:`measurement_kernel`, the commanded fields (cmdJntPos, its FRI offset, the 12 of
+    cmdCartPosFriOffset) into ``floats`` and the KRL channel's ints and reals zeroed (the program
+    writes its outputs after). True when measured. ``consts`` = [trq_bias, tau_max, lo, hi] (n, n,
+    3n, 3n: the sensor bias [Nm], torque limits [Nm] and the limit monitor's bounds), ``scratch`` the
+    work buffer of :func:`measurement_scratch`."""
+    n = q.shape[0]
+    trq_bias, tau_max = consts[0:n], consts[n : 2 * n]
+    lo, hi = consts[2 * n : 5 * n], consts[5 * n : 8 * n]
     if check and not within_limits(q, qd, tau_J, lo, hi):
         return False
+    noise, q_msr, qd_out, ctqd, pose, pose_cmd, R, o, w, c, Iw, work = measurement_scratch(scratch, n)
     measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise,
                        trq_noise, q_cmd, tau_m, tau_max, ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd,
                        m_diag, R, o, w, c, Iw, work, t, ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
                        res_state_i)  # fmt: skip
-    for i in range(cmd_jnt_pos.shape[0]):
+    for i in range(n):
         floats[MSR_CMD_POS + i] = cmd_jnt_pos[i]
         floats[MSR_CMD_OFF + i] = offset[i]
     for i in range(12):
@@ -209,7 +253,6 @@ class MeasurementBuilder:
                 max_gap_s=1.5 * self.period,
             ),
         )
-        self._noise = np.zeros(n)
         # the sensors' standard normal draws of NOISE_BANK_PERIODS periods, drawn in one call: per
         # period the encoders' n (only with encoder noise), then the torque sensors' n, as n-sized
         # calls would draw them (the same numbers; a refill when the bank is used up or the
@@ -217,27 +260,33 @@ class MeasurementBuilder:
         self._bank = np.zeros((NOISE_BANK_PERIODS, 2 if self.enc_noise > 0.0 else 1, n))
         self._bank_rng: np.random.Generator | None = None
         self._bank_row = 0
-        self._q, self._qd = np.zeros(n), np.zeros(n)
-        self._pose = np.zeros((3, 4))
-        self._pose_cmd = np.zeros((3, 4))
-        self._kin = (np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        self._Iw = np.zeros((n, 3, 3))
-        self._work = np.zeros((n + 1, 16))
         self.temperature = np.full(n, params.temperature_ambient)
-        self._ctqd = np.zeros(n)
+        self._scratch = np.zeros(scratch_size(n))  # period_end_kernel's work arrays (measurement_scratch)
         self._residual_arrays = self.residual.kernel_arrays()
         self._identity = IDENTITY_FRAME.copy()  # writable: one compiled specialisation for both cases
-        self._no_limits = np.zeros(3 * n)
+        # period_end_kernel's constants: [sensor bias, torque limits, limit-monitor lo, hi], the bounds
+        # written by set_limits (the emulator's LimitMonitor; never checked before that)
+        self._consts = np.zeros(8 * n)
+        self._consts[0:n] = self.trq_bias
+        self._consts[n : 2 * n] = self.tau_max
+        self.trq_bias, self.tau_max = self._consts[0:n], self._consts[n : 2 * n]  # one copy of each
 
     def reset(self) -> None:
         self.residual.reset()
         self._bank_rng = None  # draw anew from whatever generator comes next
         self.temperature[:] = self.params.temperature_ambient
 
+    def set_limits(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """The limit monitor's bounds ([q, q̇, τ] lower and upper, 3n each:
+        :class:`~anycontact.hal.sim.safety.LimitMonitor`) for :meth:`measure`'s ``check_limits``."""
+        n = self.n
+        self._consts[2 * n : 5 * n] = lo
+        self._consts[5 * n : 8 * n] = hi
+
     def measure(self, m: Measurement, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray, tau_m: np.ndarray,
                 time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray,
                 commanded: tuple[np.ndarray, np.ndarray, np.ndarray | None],
-                limits: tuple[np.ndarray, np.ndarray] | None = None) -> bool:
+                check_limits: bool = False) -> bool:
         """The period's physical fields: msrJntPos (noise, quantisation), msrJntTrq (bias, noise), the
         nominal model at msrJntPos (massMatrix, gravity, msrCartPos, jacobian; its diagonal into
         ``m_diag``), cmdCartPos at ``q_cmd``, the drive temperatures (compiled, one call:
@@ -246,29 +295,24 @@ class MeasurementBuilder:
         ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true joint torques and
         ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s].
         ``commanded`` = (cmdJntPos, its FRI offset, cmdCartPosFriOffset or None = identity) fills
-        those fields too (in the same call), and the KRL channel's ints and
-        reals are zeroed.
-        ``limits`` = (lo, hi) of :class:`~anycontact.hal.sim.safety.LimitMonitor`: the true state is
-        checked first and a violation returns False with nothing measured or advanced (the caller
-        stops the arm and measures again without ``limits``); otherwise True."""
+        those fields too (in the same call), and the KRL channel's ints and reals are zeroed.
+        ``check_limits``: the true state is checked against the bounds of :meth:`set_limits` first and
+        a violation returns False with nothing measured or advanced (the caller stops the arm and
+        measures again without the check); otherwise True."""
         if rng is not self._bank_rng or self._bank_row == NOISE_BANK_PERIODS:
             rng.standard_normal(out=self._bank)  # the next periods' draws, in the order they are used
             self._bank_rng, self._bank_row = rng, 0
         row = self._bank_row
         mod = self.model
-        R, o, w, c = self._kin
         p = self.params
-        check = limits is not None
-        lo, hi = limits if check else (self._no_limits, self._no_limits)
         cmd_pos, off, cart = commanded
         if cart is None:
             cart = self._identity
         ok = period_end_kernel(
-            check, lo, hi, cmd_pos, off, cart, m.krl.int, m.krl.real,
-            self.chain, p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res,
-            self.trq_bias, self._noise, self.trq_noise, q_cmd, tau_m, self.tau_max, p.temperature_ambient, self.period,
-            self.temperature, m.floats, self._q, self._qd, mod.M, mod.g, self._pose, self._pose_cmd, m_diag,
-            R, o, w, c, self._Iw, self._work, float(time), self._ctqd, *self._residual_arrays,
+            check_limits, self._consts, self._scratch, cmd_pos, off, cart, m.krl.int, m.krl.real, self.chain,
+            p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res, self.trq_noise,
+            q_cmd, tau_m, p.temperature_ambient, self.period, self.temperature, m.floats, mod.M, mod.g, m_diag,
+            float(time), *self._residual_arrays,
         )  # fmt: skip
         if ok:
             self._bank_row = row + 1
