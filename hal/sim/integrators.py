@@ -190,8 +190,8 @@ class CompiledIntegrator:
         return (
             self.chain, self.chain_nom, self.rot, self.sc, self.flags, self.frictionloss, self.qpos, self.qvel,
             self.qpos_prev, self.qvel_prev, self.tau_m, ctrl.y, self.xfrc, ctrl.joint_targets, ctrl.cart_targets,
-            ctrl.null_targets, self.hc[:nc], self.hout[:nc], arm.clamp_q, ws.R, ws.o, ws.w, ws.c, ws.Rs, ws.os,
-            ws.ws, ws.cs, ws.M, ws.work, ws.Iw, ws.vec, ws.big, arm.tau_J, arm.sensor_bias, self._qpos_end,
+            ctrl.null_targets, self.hc[:nc], self.hout[:nc], arm.clamp_q, ws.buf, arm.tau_J, arm.sensor_bias,
+            self._qpos_end,
         )  # fmt: skip
 
     def _release_contacts(self, keep: list) -> None:

@@ -58,23 +58,56 @@ HC_COLS = 17
 PROFILE_FORCE, PROFILE_SPRING = 0, 1
 
 
+def workspace_size(n: int) -> int:
+    """Floats of :class:`Workspace`'s buffer for ``n`` joints (:func:`workspace_views`)."""
+    return 2 * 9 * n + 6 * 3 * n + n * n + (n + 1) * 16 + 9 * n + 8 * 2 * n + (n + 6) * (n + 6)
+
+
+@nb.njit(cache=True)
+def workspace_views(buf, n):
+    """:func:`run_period`'s scratch arrays as views on one buffer of :func:`workspace_size` floats (one
+    argument instead of thirteen: each array argument of a compiled call costs its own type dispatch
+    per call): R (n, 3, 3), o, w, c (n, 3), then Rs, os, ws, cs the same (the previous step's
+    kinematics, human forces), M (n, n), work (n + 1, 16), Iw (n, 3, 3), vec (8, 2n), big (n + 6, n + 6)."""
+    k = 0
+    R = buf[k : k + 9 * n].reshape((n, 3, 3))
+    k += 9 * n
+    o = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    w = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    c = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    Rs = buf[k : k + 9 * n].reshape((n, 3, 3))
+    k += 9 * n
+    os = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    ws = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    cs = buf[k : k + 3 * n].reshape((n, 3))
+    k += 3 * n
+    M = buf[k : k + n * n].reshape((n, n))
+    k += n * n
+    work = buf[k : k + (n + 1) * 16].reshape((n + 1, 16))
+    k += (n + 1) * 16
+    Iw = buf[k : k + 9 * n].reshape((n, 3, 3))
+    k += 9 * n
+    vec = buf[k : k + 16 * n].reshape((8, 2 * n))
+    k += 16 * n
+    big = buf[k : k + (n + 6) * (n + 6)].reshape((n + 6, n + 6))
+    return R, o, w, c, Rs, os, ws, cs, M, work, Iw, vec, big
+
+
 class Workspace:
-    """Preallocated scratch arrays of :func:`run_period` for an arm of ``n`` joints."""
+    """Preallocated scratch arrays of :func:`run_period` for an arm of ``n`` joints: views on one
+    buffer ``buf`` (:func:`workspace_views`), which is what run_period takes."""
 
     def __init__(self, n: int) -> None:
-        self.R = np.zeros((n, 3, 3))
-        self.o = np.zeros((n, 3))
-        self.w = np.zeros((n, 3))
-        self.c = np.zeros((n, 3))
-        self.Rs = np.zeros((n, 3, 3))  # the previous step's kinematics (human forces)
-        self.os = np.zeros((n, 3))
-        self.ws = np.zeros((n, 3))
-        self.cs = np.zeros((n, 3))
-        self.M = np.zeros((n, n))
-        self.work = np.zeros((n + 1, 16))
-        self.Iw = np.zeros((n, 3, 3))
-        self.vec = np.zeros((8, 2 * n))  # vectors of the step
-        self.big = np.zeros((n + 6, n + 6))
+        self.buf = np.zeros(workspace_size(n))
+        (self.R, self.o, self.w, self.c, self.Rs, self.os, self.ws, self.cs, self.M, self.work, self.Iw, self.vec,
+         self.big) = workspace_views(self.buf, n)  # fmt: skip
+        if not np.shares_memory(self.R, self.buf):
+            raise RuntimeError("Workspace: the views do not share the buffer")
 
 
 @nb.njit(cache=True)
@@ -248,8 +281,7 @@ def physics_step(chain, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev, qve
 @nb.njit(cache=True)
 def run_period(
     t0, n_ticks, law, braked, clamped, contact, chain, chain_nom, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev,
-    qvel_prev, tau_m, y, xfrc, jt, ct, nt, hc, hout, clamp_q, R, o, w, c, Rs, os, ws_, cs, M, work, Iw, v, big, tau_J,
-    sensor_bias, qpos_end,
+    qvel_prev, tau_m, y, xfrc, jt, ct, nt, hc, hout, clamp_q, ws_buf, tau_J, sensor_bias, qpos_end,
 ):  # fmt: skip
     """All ``n_ticks`` ticks of one FRI period from KRC time ``t0`` [s] (module docstring) with the
     period's law (LAW_*), brake, clamp and human-contact switches (stored into ``flags``) and the
@@ -262,7 +294,9 @@ def run_period(
 
     ``chain`` is the physics (MuJoCo's compiled model), ``chain_nom`` the KRC's nominal model (the
     parameter file): the Cartesian law uses all of it, the joint law its masses for g_nom, on the
-    physics' kinematics (MuJoCo stores the geometry to 10 digits: g_nom differs by ~1e-10 Nm)."""
+    physics' kinematics (MuJoCo stores the geometry to 10 digits: g_nom differs by ~1e-10 Nm).
+    ``ws_buf``: the scratch buffer of :class:`Workspace`."""
+    R, o, w, c, Rs, os, ws_, cs, M, work, Iw, v, big = workspace_views(ws_buf, chain.shape[0])
     flags[FL_TICKS] = n_ticks
     flags[FL_LAW] = law
     flags[FL_BRAKED] = braked
