@@ -37,6 +37,7 @@ from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
 from anycontact.hal.interface import IDENTITY_FRAME, MSR_FLOAT_FIELDS, Measurement, float_offsets
 from anycontact.hal.sim import rigid_body as rb
+from anycontact.hal.sim import scratch as sb
 from anycontact.hal.sim.safety import within_limits
 
 #: λ of the damped least-squares TCP wrench estimate [Nm²]
@@ -169,33 +170,21 @@ def scratch_size(n: int) -> int:
 @nb.njit(cache=True)
 def measurement_scratch(buf, n):
     """The measurement's work arrays as views on one buffer of :func:`scratch_size` floats (one argument
-    instead of twelve: each array argument of a compiled call costs its own type dispatch per call):
+    instead of twelve: :mod:`anycontact.hal.sim.scratch`):
     noise, q_msr, qd_out, ctqd (n); pose, pose_cmd (3, 4); R (n, 3, 3); o, w, c (n, 3); Iw (n, 3, 3);
     work (n + 1, 16)."""
-    k = 0
-    noise = buf[k : k + n]
-    k += n
-    q_msr = buf[k : k + n]
-    k += n
-    qd_out = buf[k : k + n]
-    k += n
-    ctqd = buf[k : k + n]
-    k += n
-    pose = buf[k : k + 12].reshape((3, 4))
-    k += 12
-    pose_cmd = buf[k : k + 12].reshape((3, 4))
-    k += 12
-    R = buf[k : k + 9 * n].reshape((n, 3, 3))
-    k += 9 * n
-    o = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    w = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    c = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    Iw = buf[k : k + 9 * n].reshape((n, 3, 3))
-    k += 9 * n
-    work = buf[k : k + (n + 1) * 16].reshape((n + 1, 16))
+    noise, k = sb.take1(buf, 0, n)
+    q_msr, k = sb.take1(buf, k, n)
+    qd_out, k = sb.take1(buf, k, n)
+    ctqd, k = sb.take1(buf, k, n)
+    pose, k = sb.take2(buf, k, 3, 4)
+    pose_cmd, k = sb.take2(buf, k, 3, 4)
+    R, k = sb.take3(buf, k, n, 3, 3)
+    o, k = sb.take2(buf, k, n, 3)
+    w, k = sb.take2(buf, k, n, 3)
+    c, k = sb.take2(buf, k, n, 3)
+    Iw, k = sb.take3(buf, k, n, 3, 3)
+    work, k = sb.take2(buf, k, n + 1, 16)
     return noise, q_msr, qd_out, ctqd, pose, pose_cmd, R, o, w, c, Iw, work
 
 

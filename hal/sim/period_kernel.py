@@ -37,6 +37,7 @@ import numba as nb
 import numpy as np
 
 from anycontact.hal.sim import rigid_body as rb
+from anycontact.hal.sim import scratch as sb
 from anycontact.hal.sim.cartesian import cartesian_torque
 
 # rotor/spring table columns (n, ROT_COLS)
@@ -66,35 +67,22 @@ def workspace_size(n: int) -> int:
 @nb.njit(cache=True)
 def workspace_views(buf, n):
     """:func:`run_period`'s scratch arrays as views on one buffer of :func:`workspace_size` floats (one
-    argument instead of thirteen: each array argument of a compiled call costs its own type dispatch
-    per call): R (n, 3, 3), o, w, c (n, 3), then Rs, os, ws, cs the same (the previous step's
-    kinematics, human forces), M (n, n), work (n + 1, 16), Iw (n, 3, 3), vec (8, 2n), big (n + 6, n + 6)."""
-    k = 0
-    R = buf[k : k + 9 * n].reshape((n, 3, 3))
-    k += 9 * n
-    o = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    w = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    c = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    Rs = buf[k : k + 9 * n].reshape((n, 3, 3))
-    k += 9 * n
-    os = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    ws = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    cs = buf[k : k + 3 * n].reshape((n, 3))
-    k += 3 * n
-    M = buf[k : k + n * n].reshape((n, n))
-    k += n * n
-    work = buf[k : k + (n + 1) * 16].reshape((n + 1, 16))
-    k += (n + 1) * 16
-    Iw = buf[k : k + 9 * n].reshape((n, 3, 3))
-    k += 9 * n
-    vec = buf[k : k + 16 * n].reshape((8, 2 * n))
-    k += 16 * n
-    big = buf[k : k + (n + 6) * (n + 6)].reshape((n + 6, n + 6))
+    argument instead of thirteen: :mod:`anycontact.hal.sim.scratch`): R (n, 3, 3), o, w, c (n, 3),
+    then Rs, os, ws, cs the same (the previous step's kinematics, human forces), M (n, n), work
+    (n + 1, 16), Iw (n, 3, 3), vec (8, 2n), big (n + 6, n + 6)."""
+    R, k = sb.take3(buf, 0, n, 3, 3)
+    o, k = sb.take2(buf, k, n, 3)
+    w, k = sb.take2(buf, k, n, 3)
+    c, k = sb.take2(buf, k, n, 3)
+    Rs, k = sb.take3(buf, k, n, 3, 3)
+    os, k = sb.take2(buf, k, n, 3)
+    ws, k = sb.take2(buf, k, n, 3)
+    cs, k = sb.take2(buf, k, n, 3)
+    M, k = sb.take2(buf, k, n, n)
+    work, k = sb.take2(buf, k, n + 1, 16)
+    Iw, k = sb.take3(buf, k, n, 3, 3)
+    vec, k = sb.take2(buf, k, 8, 2 * n)
+    big, k = sb.take2(buf, k, n + 6, n + 6)
     return R, o, w, c, Rs, os, ws, cs, M, work, Iw, vec, big
 
 
