@@ -27,6 +27,11 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   ``SPIN_NS`` before the deadline (p50 ~7-9 µs: the wake-up is usually late by most of it). Spinning
   longer before the work (50 µs to 1 ms, measured) does not lower the work's post-wake cost: a
   compute-only loop is only ~20 % slower after a sleep, so it is the caches, not the clock.
+  A compiled call is not free either: numba dispatches on every argument's type, ~0.4 µs per array
+  argument warm on these VMs (a 40-array call 18.7 µs against 2.2 µs for one; 39 against 18 µs
+  after a sleep), so the per-period kernels take their scratch arrays as one buffer
+  (``hal/sim/scratch.py``), and a kernel with many array arguments can cost more than the Python
+  it replaces (a compiled FRI statistics with 13 was slower after a sleep than the Python one).
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
