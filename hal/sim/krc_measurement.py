@@ -23,7 +23,7 @@
   :meth:`anycontact.hal.interface.Measurement.mirrored_cart_pos` undoes it);
 * ``temperature``: first-order drive heating, T' = (T_amb + 40 K (τ_m/τ_max)² − T)/600 s (ASSUMED);
 * interface fields (``timestamp``, ``state``, ``quality``, ``stats``, ``power``, ``control``,
-  ``error``, ``warning``, ``krl.int``) are written by :meth:`MeasurementBuilder.interface`.
+  ``error``, ``warning``, ``krl.int``) are written by :meth:`anycontact.hal.sim.emulator.LwrEmulator._fill_measurement`.
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
 from anycontact.hal.interface import IDENTITY_FRAME, MSR_FLOAT_FIELDS, Measurement, float_offsets
 from anycontact.hal.sim import rigid_body as rb
+from anycontact.hal.sim import scratch as sb
+from anycontact.hal.sim.safety import within_limits
 
 #: λ of the damped least-squares TCP wrench estimate [Nm²]
 TCP_DLS_LAMBDA = 1e-6
@@ -50,6 +52,8 @@ MSR_TEMP, MSR_POS, MSR_CART = MSR_OFFSETS["temperature"], MSR_OFFSETS["msr_jnt_p
 MSR_CMD_CART, MSR_TRQ = MSR_OFFSETS["cmd_cart_pos"], MSR_OFFSETS["msr_jnt_trq"]
 MSR_JAC, MSR_MASS, MSR_GRAV = MSR_OFFSETS["jacobian"], MSR_OFFSETS["mass_matrix"], MSR_OFFSETS["gravity"]
 MSR_EXT, MSR_EXT_TCP = MSR_OFFSETS["est_ext_jnt_trq"], MSR_OFFSETS["est_ext_tcp_ft"]
+MSR_CMD_POS, MSR_CMD_OFF = MSR_OFFSETS["cmd_jnt_pos"], MSR_OFFSETS["cmd_jnt_pos_fri_offset"]
+MSR_CMD_CART_OFF = MSR_OFFSETS["cmd_cart_pos_fri_offset"]
 
 
 @nb.njit(cache=True)
@@ -158,6 +162,67 @@ def measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_no
     dls_wrench(J_fri, ext, TCP_DLS_LAMBDA, floats[MSR_EXT_TCP : MSR_EXT_TCP + 6])
 
 
+def scratch_size(n: int) -> int:
+    """Floats of :func:`measurement_scratch`'s buffer for ``n`` joints."""
+    return 4 * n + 24 + 9 * n + 3 * 3 * n + 9 * n + (n + 1) * 16
+
+
+@nb.njit(cache=True)
+def measurement_scratch(buf, n):
+    """The measurement's work arrays as views on one buffer of :func:`scratch_size` floats (one argument
+    instead of twelve: :mod:`anycontact.hal.sim.scratch`):
+    noise, q_msr, qd_out, ctqd (n); pose, pose_cmd (3, 4); R (n, 3, 3); o, w, c (n, 3); Iw (n, 3, 3);
+    work (n + 1, 16)."""
+    noise, k = sb.take1(buf, 0, n)
+    q_msr, k = sb.take1(buf, k, n)
+    qd_out, k = sb.take1(buf, k, n)
+    ctqd, k = sb.take1(buf, k, n)
+    pose, k = sb.take2(buf, k, 3, 4)
+    pose_cmd, k = sb.take2(buf, k, 3, 4)
+    R, k = sb.take3(buf, k, n, 3, 3)
+    o, k = sb.take2(buf, k, n, 3)
+    w, k = sb.take2(buf, k, n, 3)
+    c, k = sb.take2(buf, k, n, 3)
+    Iw, k = sb.take3(buf, k, n, 3, 3)
+    work, k = sb.take2(buf, k, n + 1, 16)
+    return noise, q_msr, qd_out, ctqd, pose, pose_cmd, R, o, w, c, Iw, work
+
+
+@nb.njit(cache=True)
+def period_end_kernel(check, consts, scratch, cmd_jnt_pos, offset, cart_offset, krl_int, krl_real, chain, gravity,
+                      flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_noise, q_cmd, tau_m, ambient, dt, T,
+                      floats, M, g, m_diag, t, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                      res_state_i):  # fmt: skip
+    """The period's end in one compiled call: with ``check``, the KRC's limit check of the true state
+    (:func:`anycontact.hal.sim.safety.within_limits`) first — a violation returns False at once and
+    changes nothing, so the caller can brake-stop and call again with ``check=False``; then
+    :func:`measurement_kernel`, the commanded fields (cmdJntPos, its FRI offset, the 12 of
+    cmdCartPosFriOffset) into ``floats`` and the KRL channel's ints and reals zeroed (the program
+    writes its outputs after). True when measured. ``consts`` = [trq_bias, tau_max, lo, hi] (n, n,
+    3n, 3n: the sensor bias [Nm], torque limits [Nm] and the limit monitor's bounds), ``scratch`` the
+    work buffer of :func:`measurement_scratch`."""
+    n = q.shape[0]
+    trq_bias, tau_max = consts[0:n], consts[n : 2 * n]
+    lo, hi = consts[2 * n : 5 * n], consts[5 * n : 8 * n]
+    if check and not within_limits(q, qd, tau_J, lo, hi):
+        return False
+    noise, q_msr, qd_out, ctqd, pose, pose_cmd, R, o, w, c, Iw, work = measurement_scratch(scratch, n)
+    measurement_kernel(chain, gravity, flange_z, q, qd, tau_J, bank, row, enc_noise, enc_res, trq_bias, noise,
+                       trq_noise, q_cmd, tau_m, tau_max, ambient, dt, T, floats, q_msr, qd_out, M, g, pose, pose_cmd,
+                       m_diag, R, o, w, c, Iw, work, t, ctqd, res_K, res_cfg_f, res_cfg_i, res_S, res_state_f,
+                       res_state_i)  # fmt: skip
+    for i in range(n):
+        floats[MSR_CMD_POS + i] = cmd_jnt_pos[i]
+        floats[MSR_CMD_OFF + i] = offset[i]
+    for i in range(12):
+        floats[MSR_CMD_CART_OFF + i] = cart_offset[i]
+    for i in range(krl_int.shape[0]):
+        krl_int[i] = 0
+    for i in range(krl_real.shape[0]):
+        krl_real[i] = 0.0
+    return True
+
+
 class MeasurementBuilder:
     """Fills a :class:`Measurement` from the arm's state (module docstring). One per emulator."""
 
@@ -177,7 +242,6 @@ class MeasurementBuilder:
                 max_gap_s=1.5 * self.period,
             ),
         )
-        self._noise = np.zeros(n)
         # the sensors' standard normal draws of NOISE_BANK_PERIODS periods, drawn in one call: per
         # period the encoders' n (only with encoder noise), then the torque sensors' n, as n-sized
         # calls would draw them (the same numbers; a refill when the bank is used up or the
@@ -185,48 +249,60 @@ class MeasurementBuilder:
         self._bank = np.zeros((NOISE_BANK_PERIODS, 2 if self.enc_noise > 0.0 else 1, n))
         self._bank_rng: np.random.Generator | None = None
         self._bank_row = 0
-        self._q, self._qd = np.zeros(n), np.zeros(n)
-        self._pose = np.zeros((3, 4))
-        self._pose_cmd = np.zeros((3, 4))
-        self._kin = (np.zeros((n, 3, 3)), np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3)))
-        self._Iw = np.zeros((n, 3, 3))
-        self._work = np.zeros((n + 1, 16))
         self.temperature = np.full(n, params.temperature_ambient)
-        self._ctqd = np.zeros(n)
+        self._scratch = np.zeros(scratch_size(n))  # period_end_kernel's work arrays (measurement_scratch)
         self._residual_arrays = self.residual.kernel_arrays()
+        self._identity = IDENTITY_FRAME.copy()  # writable: one compiled specialisation for both cases
+        # period_end_kernel's constants: [sensor bias, torque limits, limit-monitor lo, hi], the bounds
+        # written by set_limits (the emulator's LimitMonitor; never checked before that)
+        self._consts = np.zeros(8 * n)
+        self._consts[0:n] = self.trq_bias
+        self._consts[n : 2 * n] = self.tau_max
+        self.trq_bias, self.tau_max = self._consts[0:n], self._consts[n : 2 * n]  # one copy of each
 
     def reset(self) -> None:
         self.residual.reset()
         self._bank_rng = None  # draw anew from whatever generator comes next
         self.temperature[:] = self.params.temperature_ambient
 
+    def set_limits(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """The limit monitor's bounds ([q, q̇, τ] lower and upper, 3n each:
+        :class:`~anycontact.hal.sim.safety.LimitMonitor`) for :meth:`measure`'s ``check_limits``."""
+        n = self.n
+        self._consts[2 * n : 5 * n] = lo
+        self._consts[5 * n : 8 * n] = hi
+
     def measure(self, m: Measurement, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray, tau_m: np.ndarray,
-                time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray) -> None:
+                time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray,
+                commanded: tuple[np.ndarray, np.ndarray, np.ndarray | None],
+                check_limits: bool = False) -> bool:
         """The period's physical fields: msrJntPos (noise, quantisation), msrJntTrq (bias, noise), the
         nominal model at msrJntPos (massMatrix, gravity, msrCartPos, jacobian; its diagonal into
         ``m_diag``), cmdCartPos at ``q_cmd``, the drive temperatures (compiled, one call:
-        :func:`measurement_kernel`, which also advances the KRC's residual and its TCP wrench).
+        :func:`period_end_kernel`, which also advances the KRC's residual and its TCP wrench).
 
         ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true joint torques and
-        ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s]."""
+        ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s].
+        ``commanded`` = (cmdJntPos, its FRI offset, cmdCartPosFriOffset or None = identity) fills
+        those fields too (in the same call), and the KRL channel's ints and reals are zeroed.
+        ``check_limits``: the true state is checked against the bounds of :meth:`set_limits` first and
+        a violation returns False with nothing measured or advanced (the caller stops the arm and
+        measures again without the check); otherwise True."""
         if rng is not self._bank_rng or self._bank_row == NOISE_BANK_PERIODS:
             rng.standard_normal(out=self._bank)  # the next periods' draws, in the order they are used
             self._bank_rng, self._bank_row = rng, 0
         row = self._bank_row
-        self._bank_row = row + 1
         mod = self.model
-        R, o, w, c = self._kin
         p = self.params
-        measurement_kernel(
-            self.chain, p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res,
-            self.trq_bias, self._noise, self.trq_noise, q_cmd, tau_m, self.tau_max, p.temperature_ambient, self.period,
-            self.temperature, m.floats, self._q, self._qd, mod.M, mod.g, self._pose, self._pose_cmd, m_diag,
-            R, o, w, c, self._Iw, self._work, float(time), self._ctqd, *self._residual_arrays,
+        cmd_pos, off, cart = commanded
+        if cart is None:
+            cart = self._identity
+        ok = period_end_kernel(
+            check_limits, self._consts, self._scratch, cmd_pos, off, cart, m.krl.int, m.krl.real, self.chain,
+            p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res, self.trq_noise,
+            q_cmd, tau_m, p.temperature_ambient, self.period, self.temperature, m.floats, mod.M, mod.g, m_diag,
+            float(time), *self._residual_arrays,
         )  # fmt: skip
-
-    def commanded(
-        self, m: Measurement, cmd_jnt_pos: np.ndarray, offset: np.ndarray, cart_offset: np.ndarray | None
-    ) -> None:
-        m.cmd_jnt_pos[:] = cmd_jnt_pos
-        m.cmd_jnt_pos_fri_offset[:] = offset
-        m.cmd_cart_pos_fri_offset[:] = IDENTITY_FRAME if cart_offset is None else cart_offset
+        if ok:
+            self._bank_row = row + 1
+        return ok
