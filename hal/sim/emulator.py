@@ -441,10 +441,21 @@ class LwrEmulator:
 def compile_kernels() -> None:
     """Compile (or load from numba's cache) every compiled function the emulator uses, e.g. at setup:
     a first compilation takes about a minute on a 2-core machine."""
+    global _KERNELS_LOADED
+    if _KERNELS_LOADED:
+        return
     emu = LwrEmulator(EmulatorConfig(scenario=None))
     emu.step(None, None)
     cmd = Command()
     cmd.jnt_pos[:] = emu.setpoints.q_target
-    for strategy in (int(Strategy.JOINT_IMPEDANCE), int(Strategy.CARTESIAN_IMPEDANCE)):
+    q_msr = emu.setpoints.q_target.copy()
+    for strategy in (int(Strategy.JOINT_IMPEDANCE), int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)):
         emu.checker.start()
         emu.checker.check(cmd, strategy, emu.setpoints.q_target, emu.setpoints.cart_target)
+        # the command path's own kernels (joint_command_targets -> joint_targets, the Cartesian law)
+        emu.setpoints.from_command(cmd, strategy, np.ones(emu.n), q_msr)
+    _KERNELS_LOADED = True
+
+
+#: set once :func:`compile_kernels` ran in this process (a real-time link calls it before its first MSR)
+_KERNELS_LOADED = False

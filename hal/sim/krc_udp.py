@@ -192,6 +192,12 @@ class KrcUdpLink:
     # ------------------------------------------------------------------ run
     def run(self, duration_s: float | None = None, cycles: int | None = None) -> dict:
         """Run until ``stop()``, ``duration_s`` of KRC time or ``cycles`` periods; returns :meth:`report`."""
+        from anycontact.hal.sim.emulator import compile_kernels
+
+        # every compiled function of the command path loaded before the first MSR: otherwise the
+        # first command-mode period pays numba's cache load (several ms to 0.5 s) and its late MSRs
+        # count as the remote's misses
+        compile_kernels()
         self.open()
         max_cycles = math.inf if cycles is None else cycles
         if duration_s is not None:
