@@ -29,12 +29,15 @@ from anycontact.hal.fri.codec import (
 from anycontact.hal.interface import CmdFlags, Command, FriQuality, FriState, Measurement, RobotControl
 
 # (offset, struct code, count, attribute path) -- from the reference table, by hand
-MSR_TABLE = [
+# both datagrams open with the same head counters and KRL block (tFriHeader, tFriKrlData)
+HEAD_AND_KRL = [
     (0, "H", 1, "send_seq"),
     (2, "H", 1, "refl_seq"),
     (8, "f", 16, "krl.real"),
     (72, "i", 16, "krl.int"),
     (136, "H", 1, "krl.bool_bits"),
+]
+MSR_TABLE = HEAD_AND_KRL + [
     (140, "f", 1, "timestamp"),
     (144, "H", 1, "state"),
     (146, "H", 1, "quality"),
@@ -66,12 +69,7 @@ MSR_TABLE = [
 ]
 MSR_HEAD = ((4, 916), (6, 0x2006))  # packetSize, datagramId
 
-CMD_TABLE = [
-    (0, "H", 1, "send_seq"),
-    (2, "H", 1, "refl_seq"),
-    (8, "f", 16, "krl.real"),
-    (72, "i", 16, "krl.int"),
-    (136, "H", 1, "krl.bool_bits"),
+CMD_TABLE = HEAD_AND_KRL + [
     (140, "I", 1, "flags"),
     (144, "f", 7, "jnt_pos"),
     (172, "f", 12, "cart_pos"),

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, fields
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -115,12 +116,18 @@ class RejectCounters:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-class _Codec:
+_Msg = TypeVar("_Msg", Measurement, Command)
+
+
+class _Codec(Generic[_Msg]):
     """Shared machinery: the receive/encode ``buffer`` (the datagram is its first ``size`` bytes),
-    views on its KRL block, head handling, validation."""
+    views on its KRL block and float block, head handling, validation, the decode entry points."""
 
     size: int
     datagram_id: int
+    #: the datagram's float fields (name, count) in wire order and their byte offsets
+    float_fields: tuple[tuple[str, int], ...]
+    float_offsets: dict[str, int]
 
     def __init__(self) -> None:
         # larger than one datagram so that recv_into reports an oversized datagram's true length
@@ -135,12 +142,29 @@ class _Codec:
         self.refl_seq = 0
         self._krl_real = np.frombuffer(self.buffer, dtype="<f4", count=FRI_USER_SIZE, offset=_KRL_REAL_OFFSET)
         self._krl_int = np.frombuffer(self.buffer, dtype="<i4", count=FRI_USER_SIZE, offset=_KRL_INT_OFFSET)
+        self._floats = self._float_block(self.float_fields, self.float_offsets)
 
     def _float_block(self, table: tuple[tuple[str, int], ...], offsets: dict[str, int]) -> np.ndarray:
         """The datagram's float32 block (every float field, wire order) as one view on ``buffer``:
         it matches the interface object's ``floats`` buffer element for element."""
         first = table[0][0]
         return np.frombuffer(self.buffer, dtype="<f4", count=sum(n for _, n in table), offset=offsets[first])
+
+    def decode(self, data: bytes | bytearray | memoryview, out: _Msg) -> bool:
+        """Decode ``data`` into ``out`` (in place). False (and counted) if the datagram is invalid."""
+        return self.decode_from_buffer(self._load(data), out)
+
+    def decode_from_buffer(self, nbytes: int, out: _Msg) -> bool:
+        """Decode the datagram that ``sock.recv_into(codec.buffer)`` just put into ``buffer``."""
+        if not self.check(nbytes):
+            return False
+        with np.errstate(invalid="ignore"):  # NaNs from the wire: never warn, never raise
+            self._decode(out)
+        return True
+
+    def _decode(self, out: _Msg) -> None:
+        """The message's body from ``buffer`` (the head is valid: :meth:`check` passed)."""
+        raise NotImplementedError
 
     def check(self, nbytes: int) -> bool:
         """Validate the datagram of ``nbytes`` now in ``buffer``; count and return False if bad."""
@@ -178,27 +202,13 @@ class _Codec:
         _KRL_BOOL.pack_into(self.buffer, _KRL_BOOL_OFFSET, krl.bool_bits & 0xFFFF, 0)
 
 
-class MsrCodec(_Codec):
+class MsrCodec(_Codec[Measurement]):
     """Measurement datagram (KRC -> remote), 916 bytes, datagram id 0x2006."""
 
     size = MSR_SIZE
     datagram_id = MSR_DATAGRAM_ID
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._floats = self._float_block(MSR_FLOAT_FIELDS, MSR_FLOAT_OFFSETS)
-
-    def decode(self, data: bytes | bytearray | memoryview, out: Measurement) -> bool:
-        """Decode ``data`` into ``out`` (in place). False (and counted) if the datagram is invalid."""
-        return self.decode_from_buffer(self._load(data), out)
-
-    def decode_from_buffer(self, nbytes: int, out: Measurement) -> bool:
-        """Decode the datagram that ``sock.recv_into(codec.buffer)`` just put into ``buffer``."""
-        if not self.check(nbytes):
-            return False
-        with np.errstate(invalid="ignore"):  # NaNs from the wire: never warn, never raise
-            self._decode(out)
-        return True
+    float_fields = MSR_FLOAT_FIELDS
+    float_offsets = MSR_FLOAT_OFFSETS
 
     def _decode(self, out: Measurement) -> None:
         buf = self.buffer
@@ -236,27 +246,13 @@ class MsrCodec(_Codec):
         return self._mv
 
 
-class CmdCodec(_Codec):
+class CmdCodec(_Codec[Command]):
     """Command datagram (remote -> KRC), 376 bytes, datagram id 0x1005."""
 
     size = CMD_SIZE
     datagram_id = CMD_DATAGRAM_ID
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._floats = self._float_block(CMD_FLOAT_FIELDS, CMD_FLOAT_OFFSETS)
-
-    def decode(self, data: bytes | bytearray | memoryview, out: Command) -> bool:
-        """Decode ``data`` into ``out`` (in place). False (and counted) if the datagram is invalid."""
-        return self.decode_from_buffer(self._load(data), out)
-
-    def decode_from_buffer(self, nbytes: int, out: Command) -> bool:
-        """Decode the datagram that ``sock.recv_into(codec.buffer)`` just put into ``buffer``."""
-        if not self.check(nbytes):
-            return False
-        with np.errstate(invalid="ignore"):  # NaNs from the wire: never warn, never raise
-            self._decode(out)
-        return True
+    float_fields = CMD_FLOAT_FIELDS
+    float_offsets = CMD_FLOAT_OFFSETS
 
     def _decode(self, out: Command) -> None:
         out.send_seq, out.refl_seq = self.send_seq, self.refl_seq
