@@ -5,12 +5,41 @@ Every benchmark prints its figures and writes them as JSON (default ``.bench/<na
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import json
 import pkgutil
 import sys
 from pathlib import Path
 from typing import Any
+
+
+def bench_parser(name: str, description: str) -> argparse.ArgumentParser:
+    """The argument parser of ``anycontact bench <name>``: the project's help conventions
+    (:func:`anycontact.common.cli_help.parser`) and ``--out``, the JSON report (default
+    ``.bench/<name>.json``) that every benchmark writes with :func:`write_report`."""
+    from anycontact.common.cli_help import parser
+    from anycontact.common.paths import BENCH_DIR
+
+    ap = parser(f"anycontact bench {name}", description)
+    ap.add_argument("--out", default=str(BENCH_DIR / f"{name}.json"), help="where the JSON report goes")
+    return ap
+
+
+def add_rt_priority(ap: argparse.ArgumentParser, default: int,
+                    help: str = "SCHED_FIFO priority as the service (0: unchanged)") -> None:
+    """``--rt-priority``: the SCHED_FIFO priority the measured code runs at (0: the scheduling is left alone)."""
+    ap.add_argument("--rt-priority", type=int, default=default, help=help)
+
+
+def add_period(ap: argparse.ArgumentParser) -> None:
+    """``--period``: the sample period [s] of the replayed robot cycle."""
+    ap.add_argument("--period", type=float, default=0.005, help="sample period [s]")
+
+
+def add_robot(ap: argparse.ArgumentParser) -> None:
+    """``--robot``: which robot parameter file the benchmark builds its model from."""
+    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
 
 
 def write_report(path: str | Path, report: Any) -> Path:

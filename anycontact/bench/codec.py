@@ -13,10 +13,8 @@ import platform
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import bench_parser, write_report
 from anycontact.bench._host import per_call_us
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR
 from anycontact.hal.fri.codec import CmdCodec, MsrCodec
 from anycontact.hal.interface import Command, FriQuality, FriState, Measurement
 
@@ -39,9 +37,8 @@ def _filled_command(rng: np.random.Generator) -> Command:
 
 
 def main(argv: list[str]) -> int:
-    p = cli_parser("anycontact bench codec", __doc__.splitlines()[0])
+    p = bench_parser("codec", __doc__.splitlines()[0])
     p.add_argument("--cycles", type=int, default=50_000, help="encode/decode round trips per message type")
-    p.add_argument("--out", default=str(BENCH_DIR / "codec.json"), help="where the JSON report goes")
     args = p.parse_args(argv)
 
     rng = np.random.default_rng(0)

@@ -26,13 +26,11 @@ import time
 
 import numpy as np
 
-from anycontact.bench import write_report
-from anycontact.common.cli_help import parser as cli_parser
+from anycontact.bench import add_period, add_robot, add_rt_priority, bench_parser, write_report
 from anycontact.common.control.gains import ControllerConfig, ForceGains, ImpedanceGains
 from anycontact.common.control.law import ControlInput
 from anycontact.common.control.safety import SafetyConfig
 from anycontact.common.control.stage import ControlStage
-from anycontact.common.paths import BENCH_DIR
 from anycontact.common.robot_params import load_robot_params
 from anycontact.experiments.hand import SpringHand
 from anycontact.experiments.inprocess import contact_law, run_rigid
@@ -104,13 +102,12 @@ def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench controller", __doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(BENCH_DIR / "controller.json"), help="where the JSON report goes")
+    ap = bench_parser("controller", __doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=3.0, help="length of the replayed run [s] (default 3)")
     ap.add_argument("--repeats", type=int, default=2, help="passes over the run per mode (default 2)")
-    ap.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority as the service (0: unchanged)")
-    ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
-    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    add_rt_priority(ap, 70)
+    add_period(ap)
+    add_robot(ap)
     a = ap.parse_args(argv)
     from anycontact.bench._host import describe, line
     from anycontact.common import rt

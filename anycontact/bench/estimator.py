@@ -33,7 +33,7 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import add_period, add_robot, add_rt_priority, write_report
 from anycontact.bench._host import describe, line
 from anycontact.common import messages as m
 from anycontact.common.cli_help import parser as cli_parser
@@ -111,13 +111,13 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
 def main(argv: list[str]) -> int:
     ap = cli_parser("anycontact bench estimator", __doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=2000, help="robot cycles to record and time (default 2000 = 10 s)")
-    ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
-    ap.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority as the service (0: unchanged)")
+    add_period(ap)
+    add_rt_priority(ap, 70)
     ap.add_argument("--out", type=Path, default=None,
                     help="report path (default .bench/estimator.json, with --accuracy .bench/estimator_accuracy.json)")
     ap.add_argument("--accuracy", action="store_true", help="the before/after accuracy table in motion (issue 20)")
     ap.add_argument("--quick", action="store_true", help="with --accuracy: one seed per case family")
-    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    add_robot(ap)
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")

@@ -39,10 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import bench_parser, write_report
 from anycontact.bench._host import describe, line
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, PROFILES_DIR, child_cwd
+from anycontact.common.paths import PROFILES_DIR, child_cwd
 from anycontact.security.lab import processes_of, to_toml
 
 #: the issue's targets (as stated) for the timing-dependent outcomes
@@ -738,12 +737,11 @@ def format_table(rows: list[Row]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = cli_parser("anycontact bench faults", __doc__.splitlines()[0])
+    ap = bench_parser("faults", __doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the CI form: shorter windows, no kill/stop round")
     ap.add_argument("--strict", action="store_true", help="the issue's timing targets as stated (quiet host)")
     ap.add_argument("--soak", type=float, default=0.0, metavar="MINUTES", help="run the soak instead (e.g. 30)")
     ap.add_argument("--costs", action="store_true", help="only the MAC cost per message")
-    ap.add_argument("--out", default=str(BENCH_DIR / "faults.json"), help="where the JSON report goes")
     args = ap.parse_args(argv)
     host = describe()
     print(line(host), flush=True)

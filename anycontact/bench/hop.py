@@ -43,10 +43,9 @@ from typing import Any
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import add_rt_priority, bench_parser, write_report
 from anycontact.common import rt
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, child_cwd
+from anycontact.common.paths import child_cwd
 from anycontact.common.timing import exact_stats
 from anycontact.launcher.supervisor import free_tcp_port, free_udp_port
 
@@ -239,14 +238,13 @@ def run_transport(transport: str, cycles: int, period_s: float, rt_priority: int
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench hop", __doc__.splitlines()[0])
+    ap = bench_parser("hop", __doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="ping-pong time per transport (default 20)")
     ap.add_argument("--period", type=float, default=0.005, help="ping period [s] (default 0.005)")
     ap.add_argument("--transports", default=",".join(TRANSPORTS), help="comma-separated (default: %(default)s)")
-    ap.add_argument("--rt-priority", type=int, default=70, help="SCHED_FIFO priority of both ends (0 = off)")
+    add_rt_priority(ap, 70, help="SCHED_FIFO priority of both ends (0 = off)")
     ap.add_argument("--cpu-latency-us", type=int, default=0,
                     help="PM QoS CPU wake-up latency both ends request [us] (-1 = none)")
-    ap.add_argument("--out", default=str(BENCH_DIR / "hop.json"), help="where the JSON report goes")
     args = ap.parse_args(argv)
     cycles = max(100, round(args.seconds / args.period))
     results: dict[str, Any] = {"period_s": args.period, "cycles": cycles, "payload_bytes": PAYLOAD_BYTES,

@@ -44,11 +44,10 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from anycontact.bench import write_report
+from anycontact.bench import bench_parser, write_report
 from anycontact.common import messages as m
 from anycontact.common import rt
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, child_cwd
+from anycontact.common.paths import child_cwd
 from anycontact.common.profile import load_profile
 from anycontact.common.timing import HOPS, exact_stats
 from anycontact.common.topics import Topics
@@ -362,7 +361,7 @@ def _line(name: str, r: dict[str, Any], bare_p50: float | None = None) -> str:
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench loop", __doc__.splitlines()[0])
+    ap = bench_parser("loop", __doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds per configuration (default 20)")
     ap.add_argument("--full", action="store_true", help="60 s per configuration (the stated targets)")
     ap.add_argument("--periods", default="0.005,0.001", help="comma-separated sample periods [s] (default %(default)s)")
@@ -371,7 +370,6 @@ def main(argv: list[str]) -> int:
                          "monolithic-light, chain-light (default: %(default)s)")
     ap.add_argument("--profile", default="sim", help="profile for chain/full (default %(default)s: the emulator as a "
                     "KRC over UDP, the deployed shape; sim-inproc: the emulator inside the robot service)")
-    ap.add_argument("--out", default=str(BENCH_DIR / "loop.json"), help="where the JSON report goes")
     ap.add_argument("--set", dest="overrides", action="append", type=parse_override, default=[],
                     metavar="SERVICE.KEY=VALUE", help="override a service's config (JSON value), repeatable")
     args = ap.parse_args(argv)

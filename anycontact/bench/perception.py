@@ -35,10 +35,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import add_robot, bench_parser, write_report
 from anycontact.common import messages as m
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR
 from anycontact.common.perception.geometry import RobotSurface
 from anycontact.common.perception.localizer import ContactLocalizer, PerceptionConfig
 from anycontact.common.robot_params import load_robot_params
@@ -235,8 +233,7 @@ def bench_transport(seconds: float) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench perception", __doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(BENCH_DIR / "perception.json"), help="where the JSON report goes")
+    ap = bench_parser("perception", __doc__.splitlines()[0])
     ap.add_argument("--render-frames", type=int, default=100, help="frames rendered per camera model")
     ap.add_argument("--cases", type=int, default=120, help="hand placements for accuracy and latency")
     ap.add_argument("--repeats", type=int, default=600, help="timed frame-to-contact runs")
@@ -245,7 +242,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--scenarios", default="all", help="comma-separated names, 'all' (every shipped one) or ''")
     ap.add_argument("--scenario-frame-period", type=float, default=0.1, help="[s] between rendered frames")
     ap.add_argument("--scenarios-only", action="store_true", help="only the per-scenario accuracy table")
-    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    add_robot(ap)
     args = ap.parse_args(argv)
     params = load_robot_params(args.robot)
     result: dict = {"benchmark": "perception", "robot": args.robot, "cpu_count": os.cpu_count()}

@@ -38,11 +38,9 @@ from pathlib import Path
 import msgspec
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import bench_parser, write_report
 from anycontact.common import messages as m
 from anycontact.common import topics as tp
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR
 from anycontact.common.recording.mcap_log import LogContents, read_log
 
 _SEQ = re.compile(rb'"seq":(\d+)')
@@ -245,8 +243,7 @@ def _run_demo(profile: str, seconds: float, sampler: CpuSampler | None = None) -
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench perception_age", __doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(BENCH_DIR / "perception_age.json"), help="where the JSON report goes")
+    ap = bench_parser("perception_age", __doc__.splitlines()[0])
     ap.add_argument("--recording", default="", help="analyse this recording instead of running the demo")
     ap.add_argument("--profile", default="sim", help="the profile whose stack is measured")
     ap.add_argument("--seconds", type=float, default=20.0, help="measured seconds after the barrier")

@@ -15,20 +15,17 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from anycontact.bench import write_report
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR
+from anycontact.bench import add_robot, bench_parser, write_report
 from anycontact.common.robot_params import load_robot_params
 from anycontact.evaluation import force_check as fc
 from anycontact.services.cameras.kinect_sim import KinectSim, KinectSimConfig
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench perception_force", __doc__.splitlines()[0])
-    ap.add_argument("--out", default=str(BENCH_DIR / "perception_force.json"), help="where the JSON report goes")
+    ap = bench_parser("perception_force", __doc__.splitlines()[0])
     ap.add_argument("--max-pushes", type=int, default=0, help="0 = every selected push")
     ap.add_argument("--seed", type=int, default=5, help="kinect-sim noise seed")
-    ap.add_argument("--robot", default="lwr4", help="robot parameter file common/robots/<name>.toml")
+    add_robot(ap)
     args = ap.parse_args(argv)
     params = load_robot_params(args.robot)
     with KinectSim(KinectSimConfig(seed=args.seed), params) as sim:

@@ -20,17 +20,14 @@ from __future__ import annotations
 import gc
 import socket
 import time
-from pathlib import Path
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import add_period, add_rt_priority, bench_parser, write_report
 from anycontact.bench._host import describe, line
 from anycontact.common import messages as m
-from anycontact.common.cli_help import parser as cli_parser
 from anycontact.common.control.command_guard import CommandGuard
 from anycontact.common.estimation.velocity import VelocityFilter
-from anycontact.common.paths import BENCH_DIR
 from anycontact.common.robot_params import load_robot_params
 from anycontact.common.timing import exact_stats
 from anycontact.hal.fri.codec import MsrCodec
@@ -131,11 +128,10 @@ def time_send(datagrams: list[bytes], period_s: float) -> np.ndarray:
 
 
 def main(argv: list[str]) -> int:
-    ap = cli_parser("anycontact bench robot", __doc__.split("\n\n")[0])
+    ap = bench_parser("robot", __doc__.split("\n\n")[0])
     ap.add_argument("--cycles", type=int, default=3000, help="cycles per path (default 3000)")
-    ap.add_argument("--period", type=float, default=0.005, help="sample period [s] (default 0.005)")
-    ap.add_argument("--rt-priority", type=int, default=80, help="SCHED_FIFO priority as the service (0: unchanged)")
-    ap.add_argument("--out", type=Path, default=BENCH_DIR / "robot.json", help="where the JSON report goes")
+    add_period(ap)
+    add_rt_priority(ap, 80)
     args = ap.parse_args(argv)
     from anycontact.common import rt
 

@@ -16,10 +16,8 @@ import os
 
 import numpy as np
 
-from anycontact.bench import write_report
+from anycontact.bench import bench_parser, write_report
 from anycontact.bench._host import describe, line, per_call_us
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR
 from anycontact.hal.sunrise import messages as mm
 from anycontact.hal.sunrise.codec import CommandCodec, MonitoringCodec
 from anycontact.hal.sunrise.kernel import warm_up
@@ -54,9 +52,8 @@ def _command(rng: np.random.Generator) -> CommandMessage:
 
 
 def main(argv: list[str]) -> int:
-    p = cli_parser("anycontact bench sunrise_codec", __doc__.splitlines()[0])
+    p = bench_parser("sunrise_codec", __doc__.splitlines()[0])
     p.add_argument("--cycles", type=int, default=30_000, help="calls per measured operation")
-    p.add_argument("--out", default=str(BENCH_DIR / "sunrise_codec.json"), help="where the JSON report goes")
     args = p.parse_args(argv)
 
     warm_up()

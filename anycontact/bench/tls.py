@@ -28,9 +28,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from anycontact.bench import write_report
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, child_cwd
+from anycontact.bench import bench_parser, write_report
+from anycontact.common.paths import child_cwd
 from anycontact.launcher.supervisor import free_tcp_port
 from anycontact.security import certs
 from anycontact.security import zenoh_config as zc
@@ -135,14 +134,13 @@ def run_scenario(name: str, work: Path, certs_dir: Path, cycles: int, period_ms:
 
 
 def main(argv: list[str]) -> int:
-    parser = cli_parser("anycontact bench tls", __doc__.split("\n\n")[0])
+    parser = bench_parser("tls", __doc__.split("\n\n")[0])
     parser.add_argument("--cycles", type=int, default=4000, help="cycles per scenario (default 4000 = 20 s)")
     parser.add_argument("--period-ms", type=float, default=5.0, help="cycle period [ms]")
     parser.add_argument("--deadline-ms", type=float, default=4.0, help="deadline after the measurement [ms]")
     parser.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated scenarios to run")
     parser.add_argument("--rt-priority", type=int, default=40,
                         help="SCHED_FIFO priority of every process, as the systemd units set it (0: normal)")
-    parser.add_argument("--out", type=Path, default=BENCH_DIR / "tls.json", help="where the JSON report goes")
     args = parser.parse_args(argv)
     names = [n for n in args.scenarios.split(",") if n]
     unknown = set(names) - set(SCENARIOS)

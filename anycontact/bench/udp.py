@@ -22,9 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from anycontact.bench import write_report
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, child_cwd
+from anycontact.bench import add_rt_priority, bench_parser, write_report
+from anycontact.common.paths import child_cwd
 from anycontact.hal.fri.profiles import torque_command
 from anycontact.hal.fri.remote import FriRemoteBackend
 from anycontact.hal.interface import Command, FriState, Strategy
@@ -99,11 +98,10 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
 
 
 def main(argv: list[str]) -> int:
-    p = cli_parser("anycontact bench udp", __doc__.splitlines()[0])
+    p = bench_parser("udp", __doc__.splitlines()[0])
     p.add_argument("--periods", default="0.005,0.001", help="comma-separated sample periods [s]")
     p.add_argument("--seconds", type=float, default=10.0, help="run length per period [s]")
-    p.add_argument("--rt-priority", type=int, default=20, help="SCHED_FIFO priority of both ends, 0 = off")
-    p.add_argument("--out", default=str(BENCH_DIR / "udp.json"), help="where the JSON report goes")
+    add_rt_priority(p, 20, help="SCHED_FIFO priority of both ends, 0 = off")
     args = p.parse_args(argv)
     periods = [float(x) for x in args.periods.split(",") if x]
     runs = []

@@ -158,12 +158,15 @@ class _Codec(Generic[_Msg]):
         """Decode the datagram that ``sock.recv_into(codec.buffer)`` just put into ``buffer``."""
         if not self.check(nbytes):
             return False
+        out.send_seq, out.refl_seq = self.send_seq, self.refl_seq
+        self._read_krl(out.krl)
         with np.errstate(invalid="ignore"):  # NaNs from the wire: never warn, never raise
             self._decode(out)
         return True
 
     def _decode(self, out: _Msg) -> None:
-        """The message's body from ``buffer`` (the head is valid: :meth:`check` passed)."""
+        """The message's own fields from ``buffer`` (after the head and the KRL block, which
+        :meth:`decode_from_buffer` has read: :meth:`check` passed)."""
         raise NotImplementedError
 
     def check(self, nbytes: int) -> bool:
@@ -212,8 +215,6 @@ class MsrCodec(_Codec[Measurement]):
 
     def _decode(self, out: Measurement) -> None:
         buf = self.buffer
-        out.send_seq, out.refl_seq = self.send_seq, self.refl_seq
-        self._read_krl(out.krl)
         (ts, state, quality, t_msr, t_cmd, safety, ans, lat, jit, miss, miss_n) = _INTF.unpack_from(buf, _INTF_OFFSET)
         out.timestamp, out.desired_msr_sample_time, out.desired_cmd_sample_time = ts, t_msr, t_cmd
         out.safety_limits = safety
@@ -255,8 +256,6 @@ class CmdCodec(_Codec[Command]):
     float_offsets = CMD_FLOAT_OFFSETS
 
     def _decode(self, out: Command) -> None:
-        out.send_seq, out.refl_seq = self.send_seq, self.refl_seq
-        self._read_krl(out.krl)
         out.flags = CmdFlags(_CMD_FLAGS.unpack_from(self.buffer, _KRL_END)[0])
         np.copyto(out.floats, self._floats)
 
