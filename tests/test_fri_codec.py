@@ -37,7 +37,8 @@ HEAD_AND_KRL = [
     (72, "i", 16, "krl.int"),
     (136, "H", 1, "krl.bool_bits"),
 ]
-MSR_TABLE = HEAD_AND_KRL + [
+MSR_TABLE = [
+    *HEAD_AND_KRL,
     (140, "f", 1, "timestamp"),
     (144, "H", 1, "state"),
     (146, "H", 1, "quality"),
@@ -69,7 +70,8 @@ MSR_TABLE = HEAD_AND_KRL + [
 ]
 MSR_HEAD = ((4, 916), (6, 0x2006))  # packetSize, datagramId
 
-CMD_TABLE = HEAD_AND_KRL + [
+CMD_TABLE = [
+    *HEAD_AND_KRL,
     (140, "I", 1, "flags"),
     (144, "f", 7, "jnt_pos"),
     (172, "f", 12, "cart_pos"),
