@@ -101,12 +101,7 @@ def _loop(backend, cycles, start_at, stop_at, close_at, first_timeout_s) -> Trac
     qd = np.zeros(7)
     tau = np.zeros(7)
     n = 0
-    while n < cycles:
-        m = backend.receive(first_timeout_s if n == 0 else 1.0)
-        if m is None:
-            if n == 0:
-                raise AssertionError("no measurement from the emulator")
-            break
+    for m in backend.measurements(cycles, first_timeout_s):
         if n:
             np.subtract(m.msr_jnt_pos, q_prev, out=qd)
             qd /= PERIOD
@@ -121,6 +116,8 @@ def _loop(backend, cycles, start_at, stop_at, close_at, first_timeout_s) -> Trac
             backend.request_monitor_mode()
         if n == close_at:
             backend.request_close()
+    if n == 0:
+        raise AssertionError("no measurement from the emulator")
     return trace
 
 

@@ -92,18 +92,13 @@ def _run(reanchor: bool, freeze_every: int = 0) -> dict:
         if freeze_every:
             krc_udp.select = types.SimpleNamespace(select=host_select)
         worker.start()
-        n = 0
-        while n < CYCLES:
-            m = remote.receive(30.0 if n == 0 else 1.0)
-            if m is None:
-                break
+        for n, m in enumerate(remote.measurements(CYCLES, first_timeout_s=30.0)):
             wait = ANSWER_AFTER_S
             if freeze_every and n > 20 and n % freeze_every == 0:
                 wait = FREEZE_S
                 freeze_until[0] = m.recv_ns + int(FREEZE_S * 1e9)
             time.sleep(max(0.0, wait - (time.monotonic_ns() - m.recv_ns) * 1e-9))
             remote.send(torque_command(cmd, m, tau))
-            n += 1
         worker.join(timeout=30.0)
     finally:
         krc_udp.select = select

@@ -55,11 +55,7 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
             in_cmd = np.zeros(cycles, dtype=bool)
             gc.collect()
             gc.freeze()
-            n = 0
-            while n < cycles:
-                m = backend.receive(60.0 if n == 0 else 1.0)
-                if m is None:
-                    break
+            for n, m in enumerate(backend.measurements(cycles, first_timeout_s=60.0)):
                 if n:
                     np.subtract(m.msr_jnt_pos, q_prev, out=qd)
                     qd /= period_s
@@ -67,8 +63,7 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
                 np.multiply(qd, -2.0, out=tau)
                 backend.send(torque_command(out, m, tau))
                 in_cmd[n] = m.state == FriState.CMD
-                n += 1
-                if n == 5:
+                if n == 4:  # after the fifth answer
                     backend.request_command_mode(Strategy.JOINT_IMPEDANCE)
             gc.unfreeze()
             log, _ = proc.communicate(timeout=60)

@@ -35,6 +35,7 @@ from __future__ import annotations
 import collections
 import socket
 import time
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -204,6 +205,17 @@ class FriRemoteBackend(RobotBackend):
                 self.received -= 1  # ``received`` counts the MSRs handed to the caller
                 continue
             return msr
+
+    def measurements(self, cycles: int, first_timeout_s: float, timeout_s: float = 1.0) -> Iterator[Measurement]:
+        """Up to ``cycles`` measurements in turn, each from :meth:`receive`: the first may take
+        ``first_timeout_s`` [s] (a KRC or emulator that is still starting), every later one
+        ``timeout_s`` [s]; ends early at the first timeout. Each is the backend's one
+        :class:`Measurement` object, valid until the next one is received."""
+        for n in range(cycles):
+            m = self.receive(first_timeout_s if n == 0 else timeout_s)
+            if m is None:
+                return
+            yield m
 
     def _newer_msr_queued(self, sock: socket.socket) -> bool:
         """True when a datagram of an MSR's size from the pinned KRC is already waiting (not read)."""
