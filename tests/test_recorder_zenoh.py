@@ -19,6 +19,7 @@ import time
 import uuid
 from datetime import datetime
 from pathlib import Path
+from typing import Any
 
 import pytest
 from repo import REPO_ROOT
@@ -116,6 +117,24 @@ def stop(p: subprocess.Popen) -> tuple[int, str]:
     return p.returncode, out + err
 
 
+def new_robot() -> str:
+    """A robot name no other test run uses, so that parallel runs never hear each other."""
+    return f"rec-{uuid.uuid4().hex[:8]}"
+
+
+def record_loadgen(procs: Procs, out: Path, duration: float, settle_s: float = 0.5,
+                   **loadgen: Any) -> tuple[str, dict[str, int], int, str]:
+    """Record ``duration`` [s] of :func:`run_loadgen` (``loadgen``: its options) into ``out`` under a
+    new robot name on a port of its own, give the last messages ``settle_s`` [s], stop the recorder.
+    Returns the robot name, what was sent per key, and the recorder's exit code and report text."""
+    robot, port = new_robot(), free_port()
+    rec = start_recorder(procs, robot, out, port)
+    sent = run_loadgen(procs, robot, port, duration=duration, **loadgen)
+    time.sleep(settle_s)
+    rc, text = stop(rec)
+    return robot, sent, rc, text
+
+
 def by_topic(path: Path) -> tuple[dict[str, list], LogContents]:
     contents = LogContents()
     topics: dict[str, list] = {}
@@ -136,11 +155,8 @@ def check_lossless(path: Path, sent: dict[str, int]) -> None:
 
 
 def test_records_every_stream_at_full_rate_with_no_gap(tmp_path, procs):
-    robot, port, out = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "run.mcap"
-    rec = start_recorder(procs, robot, out, port)
-    sent = run_loadgen(procs, robot, port, duration=4.0)
-    time.sleep(0.5)
-    rc, text = stop(rec)
+    out = tmp_path / "run.mcap"
+    robot, sent, rc, text = record_loadgen(procs, out, duration=4.0)
     assert rc == 0, text
     assert sent[f"anycontact/{robot}/robot/state"] == 800 and sent[f"anycontact/{robot}/camera/depth"] == 120
     check_lossless(out, sent)
@@ -158,7 +174,7 @@ def test_kill_9_leaves_a_standard_file_and_the_restarted_recorder_records_again_
     from anycontact.common.recording.mcap_log import is_ended
     from anycontact.common.recording.streams import decode_record
 
-    robot, hub = f"rec-{uuid.uuid4().hex[:8]}", free_port()
+    robot, hub = new_robot(), free_port()
     first, second = tmp_path / f"{robot}-1.mcap", tmp_path / f"{robot}-2.mcap"
     start_hub(procs, hub)
 
@@ -239,16 +255,13 @@ def test_kill_9_leaves_a_standard_file_and_the_restarted_recorder_records_again_
 
 
 def test_replay_reproduces_the_recording_exactly_and_keeps_pace(tmp_path, procs):
-    robot, port, first = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "first.mcap"
-    rec = start_recorder(procs, robot, first, port)
-    sent = run_loadgen(procs, robot, port, duration=3.0)
-    time.sleep(0.5)
-    rc, text = stop(rec)
+    first = tmp_path / "first.mcap"
+    robot, sent, rc, text = record_loadgen(procs, first, duration=3.0)
     assert rc == 0, text
     check_lossless(first, sent)
 
     # fast replay (speed 0, BLOCK) of everything into a second recorder under another robot name
-    robot2, port2, second = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "second.mcap"
+    robot2, port2, second = new_robot(), free_port(), tmp_path / "second.mcap"
     rec2 = start_recorder(procs, robot2, second, port2)
     rp = procs.start("anycontact.recording.replay", str(first), "--robot", robot2, "--connect",
                      f"tcp/127.0.0.1:{port2}", "--speed", "0", "--wait-for", "state")
@@ -269,7 +282,7 @@ def test_replay_reproduces_the_recording_exactly_and_keeps_pace(tmp_path, procs)
                 decode_record(m.schema_name, m.data, m.encoding) for m in msgs], key
 
     # paced replay of the state stream only: takes the recorded time span
-    robot3, port3, third = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "third.mcap"
+    robot3, port3, third = new_robot(), free_port(), tmp_path / "third.mcap"
     rec3 = start_recorder(procs, robot3, third, port3)
     rp = procs.start("anycontact.recording.replay", str(first), "--robot", robot3, "--connect",
                      f"tcp/127.0.0.1:{port3}", "--speed", "2", "--only", "robot/state", "--wait-for", "state")
@@ -289,11 +302,8 @@ def test_replay_reproduces_the_recording_exactly_and_keeps_pace(tmp_path, procs)
 def test_with_the_fabric_qos_every_lost_message_is_reported(tmp_path, procs):
     """Control streams are DROP at the publisher (a starved publisher loses them for everyone);
     whatever is not in the file must be in the recorder's gap report, stream by stream."""
-    robot, port, out = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "fabric.mcap"
-    rec = start_recorder(procs, robot, out, port)
-    sent = run_loadgen(procs, robot, port, duration=3.0, groups=("robot", "control"), qos="fabric")
-    time.sleep(0.5)
-    rc, _ = stop(rec)
+    out = tmp_path / "fabric.mcap"
+    _, sent, rc, _ = record_loadgen(procs, out, duration=3.0, groups=("robot", "control"), qos="fabric")
     report = json.loads(out.with_suffix(".report.json").read_text())
     topics, contents = by_topic(out)
     assert contents.complete
@@ -309,10 +319,8 @@ def test_with_the_fabric_qos_every_lost_message_is_reported(tmp_path, procs):
 
 @pytest.mark.slow
 def test_sixty_seconds_at_full_rate_with_no_gap(tmp_path, procs):
-    robot, port, out = f"rec-{uuid.uuid4().hex[:8]}", free_port(), tmp_path / "long.mcap"
-    rec = start_recorder(procs, robot, out, port)
-    sent = run_loadgen(procs, robot, port, duration=60.0)
-    time.sleep(1.0)
-    assert stop(rec)[0] == 0
+    out = tmp_path / "long.mcap"
+    robot, sent, rc, text = record_loadgen(procs, out, duration=60.0, settle_s=1.0)
+    assert rc == 0, text
     assert sent[f"anycontact/{robot}/robot/state"] == 12000
     check_lossless(out, sent)
