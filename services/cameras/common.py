@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -69,6 +69,24 @@ class DepthSource(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def next_frame(src: Any, depth_mm: np.ndarray, stamp_ns: int, *, source: str | None = None,
+               robot_time_s: float = float("nan"), meta: dict | None = None) -> DepthFrame:
+    """The next :class:`DepthFrame` of the depth source ``src``: its frame counter ``src.seq``
+    counted up, its ``intrinsics`` and camera pose ``T_world_cam`` [m] attached; ``stamp_ns`` host
+    monotonic capture time [ns]; ``source`` defaults to ``src.name``."""
+    src.seq += 1
+    return DepthFrame(
+        depth_mm=depth_mm,
+        intrinsics=src.intrinsics,
+        T_world_cam=src.T_world_cam,
+        stamp_ns=stamp_ns,
+        seq=src.seq,
+        robot_time_s=robot_time_s,
+        source=src.name if source is None else source,
+        meta={} if meta is None else meta,
+    )
 
 
 # -- conversions shared by the sources -----------------------------------------------------------

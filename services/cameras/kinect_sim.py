@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from anycontact.common.robot_params import RobotParams, load_robot_params
-from anycontact.services.cameras.common import DepthFrame, Intrinsics, intrinsics_from_fov
+from anycontact.services.cameras.common import DepthFrame, Intrinsics, intrinsics_from_fov, next_frame
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is imported anywhere in this process
 import mujoco
@@ -272,16 +272,8 @@ class KinectSim:
         """One Kinect frame of the scene at (q, hand, forearm); see :meth:`set_state`."""
         self.set_state(q, hand, forearm)
         depth_mm = self.noise.apply(self._render_ideal())
-        self.seq += 1
-        return DepthFrame(
-            depth_mm=depth_mm,
-            intrinsics=self.intrinsics,
-            T_world_cam=self.T_world_cam,
-            stamp_ns=time.monotonic_ns() if stamp_ns is None else stamp_ns,
-            seq=self.seq,
-            robot_time_s=robot_time_s,
-            source=f"kinect-sim/{self.backend}",
-        )
+        return next_frame(self, depth_mm, time.monotonic_ns() if stamp_ns is None else stamp_ns,
+                          source=f"kinect-sim/{self.backend}", robot_time_s=robot_time_s)
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from anycontact.services.cameras.common import DepthFrame, Intrinsics, scaled_depth_to_mm
+from anycontact.services.cameras.common import DepthFrame, Intrinsics, next_frame, scaled_depth_to_mm
 
 # OniPixelFormat values (OpenNI2 OniCTypes.h); kept here so the conversion needs no bindings.
 PIXEL_FORMAT_DEPTH_1_MM = 100
@@ -129,16 +129,8 @@ class OpenNISource:
         buf = memoryview(frame.get_buffer_as_uint8()).cast("B")
         depth = openni_buffer_to_mm(buf, f.width, f.height, f.stride, int(f.videoMode.pixelFormat))
         frame.close()
-        self.seq += 1
-        return DepthFrame(
-            depth_mm=depth,
-            intrinsics=self.intrinsics,
-            T_world_cam=self.T_world_cam,
-            stamp_ns=stamp,
-            seq=self.seq,
-            source="openni",
-            meta={"device_timestamp_us": int(f.timestamp), "device_frame": int(f.frameIndex)},
-        )
+        return next_frame(self, depth, stamp,
+                          meta={"device_timestamp_us": int(f.timestamp), "device_frame": int(f.frameIndex)})
 
     def close(self) -> None:
         if self._stream is not None:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from anycontact.services.cameras.common import DepthFrame, Intrinsics, buffer_to_image, scaled_depth_to_mm
+from anycontact.services.cameras.common import DepthFrame, Intrinsics, buffer_to_image, next_frame, scaled_depth_to_mm
 
 # Distortion models under which the depth image is a plain pinhole image (coefficients ~ 0).
 _PINHOLE_MODELS = ("none", "brown_conrady", "inverse_brown_conrady", "modified_brown_conrady")
@@ -92,16 +92,8 @@ class RealSenseSource:
         img = realsense_depth_to_mm(
             np.asanyarray(depth.get_data()), depth.get_width(), depth.get_height(), self.depth_scale_m
         )
-        self.seq += 1
-        return DepthFrame(
-            depth_mm=img,
-            intrinsics=self.intrinsics,
-            T_world_cam=self.T_world_cam,
-            stamp_ns=stamp,
-            seq=self.seq,
-            source="realsense",
-            meta={"device_timestamp_ms": float(depth.get_timestamp()), "device_frame": int(depth.get_frame_number())},
-        )
+        return next_frame(self, img, stamp, meta={"device_timestamp_ms": float(depth.get_timestamp()),
+                                                  "device_frame": int(depth.get_frame_number())})
 
     def close(self) -> None:
         if self._pipeline is not None:

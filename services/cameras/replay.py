@@ -41,7 +41,7 @@ from typing import BinaryIO
 
 import numpy as np
 
-from anycontact.services.cameras.common import DepthFrame, Intrinsics
+from anycontact.services.cameras.common import DepthFrame, Intrinsics, next_frame
 
 MAGIC = b"ACDEPTH1"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -247,17 +247,8 @@ class ReplaySource:
                 return None
             if wait > 0:
                 time.sleep(wait)
-        self.seq += 1
-        return DepthFrame(
-            depth_mm=img,
-            intrinsics=self.intrinsics,
-            T_world_cam=self.T_world_cam,
-            stamp_ns=time.monotonic_ns(),
-            seq=self.seq,
-            robot_time_s=robot_t,
-            source="replay",
-            meta={"recorded_stamp_ns": stamp, "recorded_seq": seq},
-        )
+        return next_frame(self, img, time.monotonic_ns(), robot_time_s=robot_t,
+                          meta={"recorded_stamp_ns": stamp, "recorded_seq": seq})
 
     def close(self) -> None:
         if self._f is not None:
