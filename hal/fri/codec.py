@@ -159,8 +159,8 @@ class _Codec(Generic[_Msg]):
         if not self.check(nbytes):
             return False
         out.send_seq, out.refl_seq = self.send_seq, self.refl_seq
-        self._read_krl(out.krl)
         with np.errstate(invalid="ignore"):  # NaNs from the wire: never warn, never raise
+            self._read_krl(out.krl)
             self._decode(out)
         return True
 
