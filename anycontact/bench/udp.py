@@ -22,9 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from anycontact.bench import write_report
-from anycontact.common.cli_help import parser as cli_parser
-from anycontact.common.paths import BENCH_DIR, child_cwd
+from anycontact.bench import add_rt_priority, bench_parser, write_report
+from anycontact.common.paths import child_cwd
 from anycontact.hal.fri.profiles import torque_command
 from anycontact.hal.fri.remote import FriRemoteBackend
 from anycontact.hal.interface import Command, FriState, Strategy
@@ -56,11 +55,7 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
             in_cmd = np.zeros(cycles, dtype=bool)
             gc.collect()
             gc.freeze()
-            n = 0
-            while n < cycles:
-                m = backend.receive(60.0 if n == 0 else 1.0)
-                if m is None:
-                    break
+            for n, m in enumerate(backend.measurements(cycles, first_timeout_s=60.0)):
                 if n:
                     np.subtract(m.msr_jnt_pos, q_prev, out=qd)
                     qd /= period_s
@@ -68,8 +63,7 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
                 np.multiply(qd, -2.0, out=tau)
                 backend.send(torque_command(out, m, tau))
                 in_cmd[n] = m.state == FriState.CMD
-                n += 1
-                if n == 5:
+                if n == 4:  # after the fifth answer
                     backend.request_command_mode(Strategy.JOINT_IMPEDANCE)
             gc.unfreeze()
             log, _ = proc.communicate(timeout=60)
@@ -99,11 +93,10 @@ def run_period(period_s: float, seconds: float, rt_priority: int, workdir: Path)
 
 
 def main(argv: list[str]) -> int:
-    p = cli_parser("anycontact bench udp", __doc__.splitlines()[0])
+    p = bench_parser("udp", __doc__.splitlines()[0])
     p.add_argument("--periods", default="0.005,0.001", help="comma-separated sample periods [s]")
     p.add_argument("--seconds", type=float, default=10.0, help="run length per period [s]")
-    p.add_argument("--rt-priority", type=int, default=20, help="SCHED_FIFO priority of both ends, 0 = off")
-    p.add_argument("--out", default=str(BENCH_DIR / "udp.json"), help="where the JSON report goes")
+    add_rt_priority(p, 20, help="SCHED_FIFO priority of both ends, 0 = off")
     args = p.parse_args(argv)
     periods = [float(x) for x in args.periods.split(",") if x]
     runs = []
