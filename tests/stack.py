@@ -129,6 +129,20 @@ class Stack:
         assert self.zs is not None
         return services_alive(self.zs, self.topics, timeout_s=1.0)
 
+    def all_alive(self, names: list[str] | set[str], timeout_s: float = 5.0) -> bool:
+        """True when every one of ``names`` answers the liveliness query within ``timeout_s``.
+
+        One 1 s query is a snapshot: on the loaded CI host one returned only the launcher's token
+        while the services it missed had just served 6 003 cycles (the replies came too late). A
+        service that died stays absent through every retry, so this still fails for it."""
+        end = time.monotonic() + timeout_s
+        while True:
+            if set(names) <= set(self.alive()):
+                return True
+            if time.monotonic() >= end:
+                return False
+            time.sleep(0.2)
+
     def wait_alive(self, names: list[str], timeout_s: float = 60.0) -> None:
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:

@@ -116,7 +116,7 @@ def test_30s_at_5ms_misses_only_in_machine_stalls_every_service_alive(stack: Sta
     assert len(items) >= (5700 if STRICT else 4500), len(items)
     served = assert_served(stack, items, stalls)
     assert all(t.stamps.cmd_recv and t.stamps.cmd_pub and t.stamps.ctrl_recv for t in served)
-    assert set(SERVICES) <= set(stack.alive())
+    assert stack.all_alive(SERVICES), stack.alive()
     # every hop is stamped in order
     for t in served[::50]:
         s = t.stamps
@@ -175,7 +175,7 @@ def test_invalid_command_burst_changes_nothing(stack: Stack) -> None:
     assert rejected >= sent_invalid * 0.4, (rejected, sent_invalid)
     robot_status = stack.status["robot"]
     assert robot_status.counters["decode_errors"] > 0
-    assert "robot" in stack.alive()
+    assert stack.all_alive(["robot"]), stack.alive()
 
 
 def _wait_commanding_steadily(stack: Stack, cycles: int = 100, timeout_s: float = 30.0) -> None:
@@ -227,7 +227,7 @@ def test_kill_9_controller_fallback_next_cycle_then_recovers(stack: Stack) -> No
     # a new controller process serves it now
     time.sleep(1.5)
     assert stack.status["controller"].pid != old_pid
-    assert "controller" in stack.alive()
+    assert stack.all_alive(["controller"]), stack.alive()
     # no command was used in the outage: nothing of the dead controller was sent late
     assert all(t.stamps.cmd_recv == 0 and t.stamps.cmd_pub == 0 for t in outage)
 
