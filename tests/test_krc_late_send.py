@@ -135,6 +135,10 @@ def test_a_host_stall_of_both_ends_is_not_charged_to_the_remote():
     print(f"\nfreezes {freezes}: without {before}\nwith {after}")
     assert before["stalls"] == 0
     assert before["missed"] >= freezes // 2, "the freezes should have cost misses without the stall handling"
-    assert after["stalls"] >= freezes // 2  # the stall handling engaged (0 without it)
+    # the handling engaged (both 0 without it): a freeze that began while the KRC waited is a stall
+    # (its clock stopped), one that held it past its send time a re-anchored late send; which one
+    # depends on where in the period the freeze fell (a clean CI run: 7 stalls + 11 late sends for
+    # 18 freezes that mattered, 0 misses)
+    assert after["stalls"] + after["late_sends"] >= freezes // 2, after
     if STRICT:  # the misses it saves: 19-38 -> 0 on a quiet host; a shared CI host adds its own
         assert after["missed"] <= freezes // 4, after
