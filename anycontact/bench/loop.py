@@ -318,6 +318,16 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         zs = ZenohSession(peer_settings(router), handle_signals=False)
         zs.open()
         zs.subscriber(Topics(robot).timing, on_timing)
+        status: dict[str, dict[str, int]] = {}
+        dec_status = m.Decoder(m.ServiceStatus)
+
+        def on_status(sample: Any) -> None:
+            st = dec_status.decode_sample(sample)
+            if st is not None and st.name in ("estimator", "controller", "robot"):
+                status[st.name] = dict(st.counters)
+
+        for name in CHAIN:
+            zs.subscriber(Topics(robot).status(name), on_status)
         last: list[m.CycleTiming] = []
         zs.subscriber(Topics(robot).timing, lambda s: last.append(dec.decode_sample(s)) if len(last) < 10**6 else None)
         end = time.monotonic() + 120
@@ -332,10 +342,15 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
             raise RuntimeError("robot never reached torque command mode")
         last.clear()
         time.sleep(1.0)
+        ticks0, t0 = cpu_ticks(proc.pid), time.monotonic()
         recording.set()
         time.sleep(seconds)
         recording.clear()
-        return analyse(list(items), period_s)
+        cpu = cpu_percent(ticks0, cpu_ticks(proc.pid), time.monotonic() - t0)
+        time.sleep(1.1)  # one more status period: the counters of the measured run
+        waits = {n: {k: v for k, v in c.items() if k.startswith(("hot_", "prewarm_"))} for n, c in status.items()}
+        return {**analyse(list(items), period_s), "cpu_percent": cpu, "wait_counters": {k: v for k, v in waits.items()
+                                                                                         if v}}
     finally:
         if zs is not None:
             zs.close()
@@ -347,6 +362,48 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(5)
         log.close()
+
+
+# --------------------------------------------------------------------------- CPU per service
+
+def _descendants(root: int) -> list[int]:
+    """Every live process below ``root`` (from /proc: pid -> ppid)."""
+    parent: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                parent[int(d)] = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def cpu_ticks(root: int) -> dict[str, int]:
+    """CPU time (user + system, clock ticks) of the launcher ``root`` and each service below it,
+    by service name (``run_service <name>``; the launcher and its hub as ``launcher``)."""
+    out: dict[str, int] = {}
+    for pid in [root, *_descendants(root)]:
+        try:
+            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = "launcher"
+        if b"anycontact.services.run_service" in args:
+            i = args.index(b"anycontact.services.run_service")
+            name = args[i + 1].decode() if i + 1 < len(args) else "service"
+        out[name] = out.get(name, 0) + int(fields[11]) + int(fields[12])
+    return out
+
+
+def cpu_percent(before: dict[str, int], after: dict[str, int], seconds: float) -> dict[str, float]:
+    """Per service: % of one core between two :func:`cpu_ticks` samples ``seconds`` apart."""
+    hz = os.sysconf("SC_CLK_TCK")
+    return {k: round(100.0 * (after[k] - before.get(k, 0)) / hz / seconds, 1) for k in sorted(after)}
 
 
 # --------------------------------------------------------------------------- report
@@ -419,6 +476,15 @@ def main(argv: list[str]) -> int:
                 if bare and cfg != "bare":
                     r["x_bare_p50"] = r["hops_us"]["end_to_end"]["p50"] / bare["p50"]
                 print(_line(key, r, bare.get("p50") if cfg != "bare" else None), flush=True)
+                hops = r["hops_us"]
+                print("    compute p50/p99 us: " + "  ".join(
+                    f"{h} {hops[h]['p50']:.0f}/{hops[h]['p99']:.0f}"
+                    for h in ("robot.publish", "estimator", "controller", "robot.send") if h in hops), flush=True)
+                for name, c in r.get("wait_counters", {}).items():
+                    print(f"    {name} wait: " + "  ".join(f"{k} {v}" for k, v in c.items()), flush=True)
+                if r.get("cpu_percent"):
+                    print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
+                          flush=True)
     for period in periods:
         for suffix in ("", "-light"):
             mono = results["runs"].get(f"monolithic{suffix}@{period * 1e3:g}ms", {})
