@@ -190,6 +190,19 @@ class _Codec(Generic[_Msg]):
             self._mv[:] = data
         return n
 
+    def encode(self, src: _Msg, send_seq: int | None = None, refl_seq: int | None = None) -> memoryview:
+        """Encode ``src`` (head counters from ``src`` unless given) into ``buffer``; returns a view on it."""
+        self._write_head(src.send_seq if send_seq is None else send_seq, src.refl_seq if refl_seq is None else refl_seq)
+        self._write_krl(src.krl)
+        self._encode(src)
+        self._floats[:] = src.floats
+        return self._mv
+
+    def _encode(self, src: _Msg) -> None:
+        """The message's own fields into ``buffer`` (between the KRL block and the float block, which
+        :meth:`encode` writes)."""
+        raise NotImplementedError
+
     def _write_head(self, send_seq: int, refl_seq: int) -> None:
         self.send_seq, self.refl_seq = send_seq & 0xFFFF, refl_seq & 0xFFFF
         _HEAD.pack_into(self.buffer, 0, self.send_seq, self.refl_seq, self.size, self.datagram_id)
@@ -230,11 +243,8 @@ class MsrCodec(_Codec[Measurement]):
         out.control = RobotControl.OTHER if c is None else c
         np.copyto(out.floats, self._floats)  # every float field in one conversion (float32 -> float64)
 
-    def encode(self, src: Measurement, send_seq: int | None = None, refl_seq: int | None = None) -> memoryview:
-        """Encode ``src`` (head counters from ``src`` unless given) into ``buffer``; returns a view on it."""
+    def _encode(self, src: Measurement) -> None:
         buf = self.buffer
-        self._write_head(src.send_seq if send_seq is None else send_seq, src.refl_seq if refl_seq is None else refl_seq)
-        self._write_krl(src.krl)
         st = src.stats
         _INTF.pack_into(
             buf, _INTF_OFFSET, src.timestamp, int(src.state) & 0xFFFF, int(src.quality) & 0xFFFF,
@@ -243,8 +253,6 @@ class MsrCodec(_Codec[Measurement]):
         )  # fmt: skip
         _ROBOT.pack_into(buf, _ROBOT_OFFSET, src.power & 0xFFFF, int(src.control) & 0xFFFF,
                          src.error & 0xFFFF, src.warning & 0xFFFF)  # fmt: skip
-        self._floats[:] = src.floats
-        return self._mv
 
 
 class CmdCodec(_Codec[Command]):
@@ -259,10 +267,5 @@ class CmdCodec(_Codec[Command]):
         out.flags = CmdFlags(_CMD_FLAGS.unpack_from(self.buffer, _KRL_END)[0])
         np.copyto(out.floats, self._floats)
 
-    def encode(self, src: Command, send_seq: int | None = None, refl_seq: int | None = None) -> memoryview:
-        """Encode ``src`` (head counters from ``src`` unless given) into ``buffer``; returns a view on it."""
-        self._write_head(src.send_seq if send_seq is None else send_seq, src.refl_seq if refl_seq is None else refl_seq)
-        self._write_krl(src.krl)
+    def _encode(self, src: Command) -> None:
         _CMD_FLAGS.pack_into(self.buffer, _KRL_END, int(src.flags) & 0xFFFFFFFF)
-        self._floats[:] = src.floats
-        return self._mv
