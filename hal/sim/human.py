@@ -69,6 +69,7 @@ import numpy as np
 from anycontact.common.compat import tomllib
 from anycontact.common.paths import named_file
 from anycontact.common.robot_params import RobotParams
+from anycontact.hal.sim.period_kernel import envelope as _compiled_envelope
 from anycontact.hal.sim.physics import cross3
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
@@ -79,16 +80,11 @@ PROFILES = ("force", "spring")
 
 def contact_envelope(tau: float, ramp_s: float, hold_s: float, release_s: float) -> float:
     """Contact envelope e ∈ [0, 1] at ``tau`` [s] after the contact starts: cosine ramp up over
-    ``ramp_s``, hold for ``hold_s``, cosine ramp down over ``release_s``; 0 before and after."""
-    if tau < 0.0 or tau > ramp_s + hold_s + release_s:
-        return 0.0
-    if tau < ramp_s:
-        return 0.5 * (1.0 - np.cos(np.pi * tau / ramp_s))
-    tau -= ramp_s
-    if tau <= hold_s:
-        return 1.0
-    tau -= hold_s
-    return 0.5 * (1.0 + np.cos(np.pi * min(tau / release_s, 1.0))) if release_s > 0 else 0.0
+    ``ramp_s``, hold for ``hold_s``, cosine ramp down over ``release_s``; 0 before and after.
+
+    One definition for both paths: this is the compiled :func:`~anycontact.hal.sim.period_kernel.envelope`
+    that the fast period kernel evaluates, so the reference human and the kernel cannot drift apart."""
+    return float(_compiled_envelope(float(tau), float(ramp_s), float(hold_s), float(release_s)))
 
 
 @dataclass(frozen=True)
