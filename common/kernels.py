@@ -83,19 +83,21 @@ CHAIN_ROWS = 9
 
 
 @nb.njit(**JIT)
+def chain_views(chain: np.ndarray) -> tuple:
+    """The per-link views of ``chain`` (n+1, CHAIN_ROWS, 3), each indexed by link (0 = base), world
+    frame: (R (n+1, 3, 3), origin p, joint axis a, ω, origin velocity v, ω̇, origin acceleration)."""
+    return (chain[:, ROT:ROT + 3, :], chain[:, POS, :], chain[:, AXIS, :], chain[:, OMEGA, :], chain[:, VEL, :],
+            chain[:, OMEGA_DOT, :], chain[:, ACC, :])
+
+
+@nb.njit(**JIT)
 def chain_state(q: np.ndarray, qd: np.ndarray, z_offset: np.ndarray, axis: np.ndarray, chain: np.ndarray,
                 rot: np.ndarray) -> None:
     """World poses, joint axes, velocities and q̈ = 0 accelerations of every link into ``chain``
     (n+1, CHAIN_ROWS, 3): index k = link k (0 = base); ``chain[k, AXIS]`` = joint k's axis (world);
     VEL/ACC: the link frame origin's; ``rot`` (3, 3) scratch (see the module docstring)."""
     n = q.shape[0]
-    R = chain[:, 0:3, :]
-    p = chain[:, POS, :]
-    a = chain[:, AXIS, :]
-    w = chain[:, OMEGA, :]
-    v = chain[:, VEL, :]
-    wd = chain[:, OMEGA_DOT, :]
-    acc = chain[:, ACC, :]
+    R, p, a, w, v, wd, acc = chain_views(chain)
     for i in range(3):
         for j in range(3):
             R[0, i, j] = 1.0 if i == j else 0.0
@@ -146,12 +148,7 @@ def point_kinematics(chain: np.ndarray, qd: np.ndarray, link: int, p_link: np.nd
     """World position x, the 3 x n positional Jacobian J (columns after ``link`` exactly zero), the
     velocity ẋ = J q̇ and J̇ q̇ of a point fixed on ``link`` (after :func:`chain_state`)."""
     n = J.shape[1]
-    R = chain[:, 0:3, :]
-    p = chain[:, POS, :]
-    a = chain[:, AXIS, :]
-    w = chain[:, OMEGA, :]
-    wd = chain[:, OMEGA_DOT, :]
-    acc = chain[:, ACC, :]
+    R, p, a, w, _, wd, acc = chain_views(chain)
     r = np.empty(3)
     for i in range(3):
         r[i] = R[link, i, 0] * p_link[0] + R[link, i, 1] * p_link[1] + R[link, i, 2] * p_link[2]
@@ -276,6 +273,29 @@ def sym_eig3(A: np.ndarray, w: np.ndarray, V: np.ndarray) -> None:
 
 
 @nb.njit(**JIT)
+def matvec(A: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
+    """out = A x: ``out[i]`` = Σ_j A[i, j] x[j] for i < len(out), j < len(x) (a wider ``A`` is read
+    in its first len(x) columns); each sum runs over j in order from 0.0 (IEEE, no reassociation)."""
+    for i in range(out.shape[0]):
+        s = 0.0
+        for j in range(x.shape[0]):
+            s += A[i, j] * x[j]
+        out[i] = s
+
+
+@nb.njit(**JIT)
+def matmul(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A B: ``out[i, j]`` = Σ_k A[i, k] B[k, j] for k < B.shape[0] over the shape of ``out``;
+    each sum runs over k in order from 0.0 (as :func:`matvec`)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            s = 0.0
+            for k in range(B.shape[0]):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@nb.njit(**JIT)
 def cholesky_solve(M: np.ndarray, B: np.ndarray, L: np.ndarray, X: np.ndarray) -> bool:
     """X = M⁻¹ B for a symmetric positive definite ``M`` (n x n) and ``B`` (n x m), via the
     Cholesky factor L (scratch, n x n). False (X untouched) when M is not positive definite."""
@@ -322,3 +342,5 @@ def warm_up() -> None:
     sym_eig3(np.eye(3), np.zeros(3), np.zeros((3, 3)))
     all_finite(q)
     cholesky_solve(eye, np.zeros((n, 3)), np.zeros((n, n)), np.zeros((n, 3)))
+    matvec(eye, q, q.copy())
+    matmul(J, eye, J.copy())

@@ -21,6 +21,8 @@ from anycontact.common.kernels import (
     VEL,
     all_finite,
     cholesky_solve,
+    matmul,
+    matvec,
     model_terms,
     point_kinematics,
     sym_eig3,
@@ -49,12 +51,7 @@ def contact_kinematics(chain: np.ndarray, M: np.ndarray, qd: np.ndarray, link: i
         for i in range(n):
             for c in range(3):
                 Minv_Jt[i, c] = 0.0
-    for i in range(3):
-        for j in range(3):
-            s = 0.0
-            for k in range(n):
-                s += J[i, k] * Minv_Jt[k, j]
-            A[i, j] = s
+    matmul(J, Minv_Jt, A)
     for i in range(3):  # symmetrise against round-off
         for j in range(i + 1, 3):
             m = 0.5 * (A[i, j] + A[j, i])
@@ -132,17 +129,9 @@ def contact_law(force_law: bool, M: np.ndarray, cq: np.ndarray, qd: np.ndarray, 
         f[i] -= t3[i]
     # null-space damping and Coriolis: −(M − Jᵀ Λ J) K_N q̇ + C q̇
     kq = np.empty(n)
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += K_N[i, j] * qd[j]
-        kq[i] = s
+    matvec(K_N, qd, kq)
     jk = np.empty(3)
-    for c in range(3):
-        s = 0.0
-        for j in range(n):
-            s += J[c, j] * kq[j]
-        jk[c] = s
+    matvec(J, kq, jk)
     _mat3_vec(Lam, jk[0], jk[1], jk[2], t3)
     for i in range(n):
         s = J[0, i] * (f[0] + t3[0]) + J[1, i] * (f[1] + t3[1]) + J[2, i] * (f[2] + t3[2])
@@ -160,11 +149,9 @@ def joint_hold(M: np.ndarray, cq: np.ndarray, q: np.ndarray, qd: np.ndarray, q_h
     a = np.empty(n)
     for i in range(n):
         a[i] = (q_hold[i] - q[i]) * K_q - D_q * qd[i]
+    matvec(M, a, out)
     for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += M[i, j] * a[j]
-        out[i] = s + cq[i]
+        out[i] += cq[i]
 
 
 @nb.njit(**JIT)

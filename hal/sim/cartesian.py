@@ -27,6 +27,7 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common.kernels import matvec
 from anycontact.hal.sim import rigid_body as rb
 
 #: λ of the regularised Cartesian inertia (J M⁻¹ Jᵀ + λ I)⁻¹ [1/kg]
@@ -172,11 +173,7 @@ def cartesian_torque(chain, gravity, flange_z, q, qd, ct, null_t, alpha, R, o, w
     minv_t = np.empty(n)
     rb.cholesky_solve(A, tau0, minv_t)
     v = np.empty(6)
-    for a in range(6):
-        s = 0.0
-        for j in range(n):
-            s += J[a, j] * minv_t[j]
-        v[a] = s
+    matvec(J, minv_t, v)
     Lam = np.empty((6, 6))
     cartesian_inertia(M, J, Lam, scratch)
     g = np.empty(n)
