@@ -56,55 +56,71 @@ class _Scratch:
             self._md_key = id(M_d)
         return self._md_inv
 
+    def inertia(self, M_d: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        """(M_d⁻¹, True) for a chosen M_d; for the natural inertia (None) (a buffer the kernel does
+        not read, False): the ``Md_inv, chosen_inertia`` arguments of the compiled laws."""
+        if M_d is None:
+            return self._md_inv, False
+        return self.md_inv(M_d), True
 
-class ContactImpedanceLaw:
-    """Generalized contact impedance, eq. (28), natural (24) or chosen M_d. x_d constant (V-A)."""
+
+class _ContactLaw:
+    """What the two contact laws share: scratch, the cached M_d⁻¹ and one call of the compiled closed
+    form (:func:`anycontact.common.control.kernels.contact_law`); a subclass names the law and its gain."""
+
+    force_law: bool
 
     def __init__(self, n: int) -> None:
         self._s = _Scratch(n)
+
+    def _gain(self, gains: ImpedanceGains | ForceGains) -> np.ndarray:
+        raise NotImplementedError
+
+    def compute(
+        self,
+        model: LwrModel,
+        ck: ContactKinematics,
+        target: np.ndarray,
+        F_hat: np.ndarray,
+        gains: ImpedanceGains | ForceGains,
+        out: np.ndarray,
+    ) -> np.ndarray:
+        """τ_FRI [Nm] into ``out`` (n,) for ``target`` (the subclass says which) and ``F_hat`` [N]."""
+        s = self._s
+        md_inv, chosen = s.inertia(gains.M_d)
+        kern.contact_law(self.force_law, model.M, model.cq, model.qd, ck.J, ck.Lam, ck.x, ck.xd, ck.jdot_qd, target,
+                         F_hat, self._gain(gains), gains.K_d, gains.K_N, md_inv, chosen, out, s.e)
+        return out
+
+
+class ContactImpedanceLaw(_ContactLaw):
+    """Generalized contact impedance, eq. (28), natural (24) or chosen M_d. x_d constant (V-A).
+
+    :meth:`compute`'s ``target`` is x_d [m, world]; ``F_hat`` [N] is not read when M_d is natural."""
+
+    force_law = False
+
+    def __init__(self, n: int) -> None:
+        super().__init__(n)
         self.error = self._s.e  # e = x_d − x_c of the last call [m]
 
-    def compute(
-        self,
-        model: LwrModel,
-        ck: ContactKinematics,
-        x_d: np.ndarray,
-        F_hat: np.ndarray,
-        gains: ImpedanceGains,
-        out: np.ndarray,
-    ) -> np.ndarray:
-        """τ_FRI [Nm] into ``out`` (n,). ``F_hat`` [N] is not read when M_d is natural."""
-        s = self._s
-        chosen = gains.M_d is not None
-        md_inv = s.md_inv(gains.M_d) if chosen else s._md_inv
-        kern.contact_law(False, model.M, model.cq, model.qd, ck.J, ck.Lam, ck.x, ck.xd, ck.jdot_qd, x_d, F_hat,
-                         gains.K_p, gains.K_d, gains.K_N, md_inv, chosen, out, s.e)
-        return out
+    def _gain(self, gains: ImpedanceGains) -> np.ndarray:
+        return gains.K_p
 
 
-class ContactForceLaw:
-    """Direct contact force control, eq. (29) (sign of e_f: see the module docstring)."""
+class ContactForceLaw(_ContactLaw):
+    """Direct contact force control, eq. (29) (sign of e_f: see the module docstring).
+
+    :meth:`compute`'s ``target`` is the desired contact force F_d [N, world, on the robot]."""
+
+    force_law = True
 
     def __init__(self, n: int) -> None:
-        self._s = _Scratch(n)
+        super().__init__(n)
         self.force_error = self._s.e  # F̂_c − F_d of the last call [N]
 
-    def compute(
-        self,
-        model: LwrModel,
-        ck: ContactKinematics,
-        F_d: np.ndarray,
-        F_hat: np.ndarray,
-        gains: ForceGains,
-        out: np.ndarray,
-    ) -> np.ndarray:
-        """τ_FRI [Nm] into ``out`` (n,) for the desired contact force ``F_d`` [N, world, on the robot]."""
-        s = self._s
-        chosen = gains.M_d is not None
-        md_inv = s.md_inv(gains.M_d) if chosen else s._md_inv
-        kern.contact_law(True, model.M, model.cq, model.qd, ck.J, ck.Lam, ck.x, ck.xd, ck.jdot_qd, F_d, F_hat,
-                         gains.K_f, gains.K_d, gains.K_N, md_inv, chosen, out, s.e)
-        return out
+    def _gain(self, gains: ForceGains) -> np.ndarray:
+        return gains.K_f
 
 
 class JointHoldLaw:

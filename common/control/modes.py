@@ -245,8 +245,7 @@ class ContactController:
             F = inp.F_hat
         else:
             kind, g, s, K_a, F = kern.LAW_HOLD, cfg.impedance, self._imp._s, self._zero33, self._zero3
-        chosen = kind != kern.LAW_HOLD and g.M_d is not None
-        md_inv = s.md_inv(g.M_d) if chosen else s._md_inv
+        md_inv, chosen = s.inertia(None if kind == kern.LAW_HOLD else g.M_d)
         if kind != kern.LAW_HOLD:
             ck.link = self.contact_link
         capture, self._capture = self._capture, False
