@@ -151,25 +151,25 @@ class ContactController:
     def set_config(self, config: ControllerConfig) -> None:
         """Switch configuration (already validated). A mode change restarts in phase ``free``."""
         if config.mode != self.config.mode:
-            self.phase = PHASE_FREE
-            self._need_hold_capture = True
-            self.has_reference = False
-            self.contact_link = 0
-            self.fade = 0.0
+            self._to_free_phase()
         self.config = config
         self._imp_gains = None
         self._start_blend()
 
     def restart(self) -> None:
         """Back to phase ``free`` with the hold configuration captured at the next cycle."""
+        self._to_free_phase()
+        self._blend_w = 0.0
+        self.tau[:] = 0.0
+        self.law_active = "hold"
+
+    def _to_free_phase(self) -> None:
+        """Phase ``free``: no contact, no reference configuration, the hold pose captured anew, force fade 0."""
         self.phase = PHASE_FREE
         self._need_hold_capture = True
         self.has_reference = False
         self.contact_link = 0
         self.fade = 0.0
-        self._blend_w = 0.0
-        self.tau[:] = 0.0
-        self.law_active = "hold"
 
     # -- one cycle ----------------------------------------------------------------------------
     def step(self, model: LwrModel, inp: ControlInput) -> np.ndarray:
