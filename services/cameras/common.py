@@ -71,6 +71,20 @@ class DepthSource(Protocol):
     def close(self) -> None: ...
 
 
+class DeviceSource:
+    """The state a camera-device source (OpenNI2, RealSense) starts with: the camera's pose
+    ``T_world_cam`` (4x4, world frame, [m]), the requested stream mode (``width`` x ``height`` [px] at
+    ``fps`` [Hz]), no intrinsics until :meth:`open` asks the device, and the frame counter at 0."""
+
+    name: str
+
+    def __init__(self, T_world_cam: np.ndarray, width: int, height: int, fps: int) -> None:
+        self.T_world_cam = np.asarray(T_world_cam, float)
+        self.width, self.height, self.fps = width, height, fps
+        self.intrinsics: Intrinsics | None = None
+        self.seq = 0
+
+
 def next_frame(src: Any, depth_mm: np.ndarray, stamp_ns: int, *, source: str | None = None,
                robot_time_s: float = float("nan"), meta: dict | None = None) -> DepthFrame:
     """The next :class:`DepthFrame` of the depth source ``src``: its frame counter ``src.seq``

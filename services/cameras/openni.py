@@ -24,7 +24,7 @@ import time
 
 import numpy as np
 
-from anycontact.services.cameras.common import DepthFrame, Intrinsics, next_frame, scaled_depth_to_mm
+from anycontact.services.cameras.common import DepthFrame, DeviceSource, Intrinsics, next_frame, scaled_depth_to_mm
 
 # OniPixelFormat values (OpenNI2 OniCTypes.h); kept here so the conversion needs no bindings.
 PIXEL_FORMAT_DEPTH_1_MM = 100
@@ -65,7 +65,7 @@ def openni_intrinsics(width: int, height: int, hfov_rad: float, vfov_rad: float,
     return Intrinsics(width, height, float(fx), float(fy), (width - 1) / 2.0, (height - 1) / 2.0)
 
 
-class OpenNISource:
+class OpenNISource(DeviceSource):
     """Depth frames from the first (or the given) OpenNI2 device, or from an ``.oni`` recording."""
 
     name = "openni"
@@ -80,14 +80,11 @@ class OpenNISource:
         lib_dir: str = DEFAULT_LIB_DIR,
         uri: str | None = None,
     ) -> None:
-        self.T_world_cam = np.asarray(T_world_cam, float)
-        self.width, self.height, self.fps = width, height, fps
+        super().__init__(T_world_cam, width, height, fps)
         self.lib_dir, self.uri = lib_dir, uri
         self._openni2 = None
         self._device = None
         self._stream = None
-        self.intrinsics: Intrinsics | None = None
-        self.seq = 0
 
     def open(self) -> None:
         try:

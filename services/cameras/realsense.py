@@ -16,7 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from anycontact.services.cameras.common import DepthFrame, Intrinsics, buffer_to_image, next_frame, scaled_depth_to_mm
+from anycontact.services.cameras.common import (
+    DepthFrame,
+    DeviceSource,
+    Intrinsics,
+    buffer_to_image,
+    next_frame,
+    scaled_depth_to_mm,
+)
 
 # Distortion models under which the depth image is a plain pinhole image (coefficients ~ 0).
 _PINHOLE_MODELS = ("none", "brown_conrady", "inverse_brown_conrady", "modified_brown_conrady")
@@ -46,7 +53,7 @@ def realsense_intrinsics(intr: Any) -> Intrinsics:
     )
 
 
-class RealSenseSource:
+class RealSenseSource(DeviceSource):
     """Depth frames from a RealSense camera (the first one, or the one with ``serial``)."""
 
     name = "realsense"
@@ -54,13 +61,11 @@ class RealSenseSource:
     def __init__(
         self, T_world_cam: np.ndarray, *, width: int = 640, height: int = 480, fps: int = 30, serial: str | None = None
     ) -> None:
-        self.T_world_cam = np.asarray(T_world_cam, float)
-        self.width, self.height, self.fps, self.serial = width, height, fps, serial
+        super().__init__(T_world_cam, width, height, fps)
+        self.serial = serial
         self._rs = None
         self._pipeline = None
         self.depth_scale_m = 1e-3
-        self.intrinsics: Intrinsics | None = None
-        self.seq = 0
 
     def open(self) -> None:
         try:
