@@ -27,7 +27,7 @@ import math
 import numba as nb
 import numpy as np
 
-from anycontact.common.kernels import matvec
+from anycontact.common.kernels import matmul, matvec
 from anycontact.hal.sim import rigid_body as rb
 
 #: λ of the regularised Cartesian inertia (J M⁻¹ Jᵀ + λ I)⁻¹ [1/kg]
@@ -117,12 +117,9 @@ def cartesian_inertia(M, J, Lam, work):
         rb.cholesky_solve(A, col, x)
         X[:, j] = x
     G = np.empty((6, 6))
+    matmul(J, X, G)
     for a in range(6):
-        for b in range(6):
-            s = 0.0
-            for i in range(n):
-                s += J[a, i] * X[i, b]
-            G[a, b] = s + (LAMBDA_REG if a == b else 0.0)
+        G[a, a] += LAMBDA_REG
     e = np.zeros(6)
     z = np.empty(6)
     B = np.empty((6, 6))
@@ -178,13 +175,12 @@ def cartesian_torque(chain, gravity, flange_z, q, qd, ct, null_t, alpha, R, o, w
     cartesian_inertia(M, J, Lam, scratch)
     g = np.empty(n)
     rb.gravity_torques(chain, rb.C_MASS_NOM, gravity, o, w, c, g)
+    lv = np.empty(6)
+    matvec(Lam, v, lv)
     for j in range(n):
         s = 0.0
         for a in range(6):
-            z = 0.0
-            for b in range(6):
-                z += Lam[a, b] * v[b]
-            s += J[a, j] * (F[a] - z)
+            s += J[a, j] * (F[a] - lv[a])
         u[j] = s + tau0[j] + g[j]
 
 
