@@ -151,12 +151,11 @@ def cartesian_torque(chain, gravity, flange_z, q, qd, ct, null_t, alpha, R, o, w
         pose_d[a, 3] = ct[CT_PFROM + a] + alpha * (ct[CT_P + a] - ct[CT_PFROM + a])
     e = np.empty(6)
     pose_error(pose_d, pose, e)
+    xd = np.empty(6)  # flange twist J q̇
+    matvec(J, qd[:n], xd)
     F = np.empty(6)
     for a in range(6):
-        xd = 0.0
-        for j in range(n):
-            xd += J[a, j] * qd[j]
-        F[a] = ct[CT_K + a] * e[a] - ct[CT_D + a] * xd + ct[CT_F + a]
+        F[a] = ct[CT_K + a] * e[a] - ct[CT_D + a] * xd[a] + ct[CT_F + a]
     # null space: τ0 − Jᵀ Λ J M⁻¹ τ0 with the nominal M
     M = np.empty((n, n))
     work = np.empty((n + 1, 16))
