@@ -122,13 +122,16 @@ def main(argv: list[str]) -> int:
                     help="report path (default .bench/estimator.json, with --accuracy .bench/estimator_accuracy.json)")
     ap.add_argument("--accuracy", action="store_true", help="the before/after accuracy table in motion (issue 20)")
     ap.add_argument("--quick", action="store_true", help="with --accuracy: one seed per case family")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None,
+                    help="with --accuracy: the case generator's seeds (default 1 2; fresh seeds = fresh cases)")
     add_robot(ap)
     ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")
     if args.accuracy:
-        return accuracy(args.out or BENCH_DIR / "estimator_accuracy.json", args.quick, args.robot)
+        return accuracy(args.out or BENCH_DIR / "estimator_accuracy.json", args.quick, args.robot,
+                        tuple(args.seeds) if args.seeds else None)
     args.out = args.out or BENCH_DIR / "estimator.json"
     from anycontact.common import rt
     from anycontact.common.pipeline import warm_up
@@ -159,7 +162,7 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-def accuracy(out: Path, quick: bool, robot: str = "lwr4") -> int:
+def accuracy(out: Path, quick: bool, robot: str = "lwr4", seeds: tuple[int, ...] | None = None) -> int:
     """``--accuracy``: record the cases, evaluate before/after, print the table, write the JSON."""
     import time
 
@@ -168,9 +171,9 @@ def accuracy(out: Path, quick: bool, robot: str = "lwr4") -> int:
     host = describe()
     print(line(host))
     t0 = time.perf_counter()
-    report = accuracy_table(load_robot_params(robot), quick=quick)
+    report = accuracy_table(load_robot_params(robot), quick=quick, seeds=seeds)
     print(format_table(report))
-    report.update({"benchmark": "estimator_accuracy", "host": host, "quick": quick,
+    report.update({"benchmark": "estimator_accuracy", "host": host, "quick": quick, "seeds": seeds,
                    "elapsed_s": time.perf_counter() - t0})
     write_report(out, report)
     print(f"bench estimator --accuracy: wrote {out} ({report['elapsed_s']:.0f} s)")

@@ -416,8 +416,8 @@ TARGETS = {
 }
 
 
-def _cases(params: RobotParams, quick: bool) -> dict[str, list[Recording]]:
-    seeds = (1,) if quick else (1, 2)
+def _cases(params: RobotParams, quick: bool, seeds: tuple[int, ...] | None = None) -> dict[str, list[Recording]]:
+    seeds = seeds or ((1,) if quick else (1, 2))
     poses = list(POSES_DEG)
     out: dict[str, list[Recording]] = {"free": [], "free_exact": [], "step": [], "dynamic": [], "static": []}
     for pose in poses:
@@ -551,10 +551,12 @@ def velocity_figures(params: RobotParams, free: list[Recording]) -> dict:
     return out
 
 
-def accuracy_table(params: RobotParams, quick: bool = False) -> dict:
+def accuracy_table(params: RobotParams, quick: bool = False, seeds: tuple[int, ...] | None = None) -> dict:
     """Record the cases once, evaluate the estimator before issue 20 (:data:`LEGACY`), after its
-    first pass (:data:`FIRST_PASS`) and now (:data:`CONFIGS`)."""
-    cases = _cases(params, quick)
+    first pass (:data:`FIRST_PASS`) and now (:data:`CONFIGS`). ``seeds``: the case generator's
+    seeds (default 1, 2; ``quick`` 1) — other seeds give fresh cases to check that a setting
+    chosen on the table's cases holds on others."""
+    cases = _cases(params, quick, seeds)
     return {"targets": TARGETS, **{k: evaluate(params, cases, c) for k, c in CONFIGS.items()},
             "velocity": velocity_figures(params, cases["free_exact"]),
             "cases": {k: [r.name for r in v] for k, v in cases.items()}}
