@@ -151,25 +151,25 @@ class ContactController:
     def set_config(self, config: ControllerConfig) -> None:
         """Switch configuration (already validated). A mode change restarts in phase ``free``."""
         if config.mode != self.config.mode:
-            self.phase = PHASE_FREE
-            self._need_hold_capture = True
-            self.has_reference = False
-            self.contact_link = 0
-            self.fade = 0.0
+            self._to_free_phase()
         self.config = config
         self._imp_gains = None
         self._start_blend()
 
     def restart(self) -> None:
         """Back to phase ``free`` with the hold configuration captured at the next cycle."""
+        self._to_free_phase()
+        self._blend_w = 0.0
+        self.tau[:] = 0.0
+        self.law_active = "hold"
+
+    def _to_free_phase(self) -> None:
+        """Phase ``free``: no contact, no reference configuration, the hold pose captured anew, force fade 0."""
         self.phase = PHASE_FREE
         self._need_hold_capture = True
         self.has_reference = False
         self.contact_link = 0
         self.fade = 0.0
-        self._blend_w = 0.0
-        self.tau[:] = 0.0
-        self.law_active = "hold"
 
     # -- one cycle ----------------------------------------------------------------------------
     def step(self, model: LwrModel, inp: ControlInput) -> np.ndarray:
@@ -245,8 +245,7 @@ class ContactController:
             F = inp.F_hat
         else:
             kind, g, s, K_a, F = kern.LAW_HOLD, cfg.impedance, self._imp._s, self._zero33, self._zero3
-        chosen = kind != kern.LAW_HOLD and g.M_d is not None
-        md_inv = s.md_inv(g.M_d) if chosen else s._md_inv
+        md_inv, chosen = s.inertia(None if kind == kern.LAW_HOLD else g.M_d)
         if kind != kern.LAW_HOLD:
             ck.link = self.contact_link
         capture, self._capture = self._capture, False

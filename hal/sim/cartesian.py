@@ -27,6 +27,7 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common.kernels import matmul, matvec
 from anycontact.hal.sim import rigid_body as rb
 
 #: λ of the regularised Cartesian inertia (J M⁻¹ Jᵀ + λ I)⁻¹ [1/kg]
@@ -116,12 +117,9 @@ def cartesian_inertia(M, J, Lam, work):
         rb.cholesky_solve(A, col, x)
         X[:, j] = x
     G = np.empty((6, 6))
+    matmul(J, X, G)
     for a in range(6):
-        for b in range(6):
-            s = 0.0
-            for i in range(n):
-                s += J[a, i] * X[i, b]
-            G[a, b] = s + (LAMBDA_REG if a == b else 0.0)
+        G[a, a] += LAMBDA_REG
     e = np.zeros(6)
     z = np.empty(6)
     B = np.empty((6, 6))
@@ -153,12 +151,11 @@ def cartesian_torque(chain, gravity, flange_z, q, qd, ct, null_t, alpha, R, o, w
         pose_d[a, 3] = ct[CT_PFROM + a] + alpha * (ct[CT_P + a] - ct[CT_PFROM + a])
     e = np.empty(6)
     pose_error(pose_d, pose, e)
+    xd = np.empty(6)  # flange twist J q̇
+    matvec(J, qd[:n], xd)
     F = np.empty(6)
     for a in range(6):
-        xd = 0.0
-        for j in range(n):
-            xd += J[a, j] * qd[j]
-        F[a] = ct[CT_K + a] * e[a] - ct[CT_D + a] * xd + ct[CT_F + a]
+        F[a] = ct[CT_K + a] * e[a] - ct[CT_D + a] * xd[a] + ct[CT_F + a]
     # null space: τ0 − Jᵀ Λ J M⁻¹ τ0 with the nominal M
     M = np.empty((n, n))
     work = np.empty((n + 1, 16))
@@ -172,22 +169,17 @@ def cartesian_torque(chain, gravity, flange_z, q, qd, ct, null_t, alpha, R, o, w
     minv_t = np.empty(n)
     rb.cholesky_solve(A, tau0, minv_t)
     v = np.empty(6)
-    for a in range(6):
-        s = 0.0
-        for j in range(n):
-            s += J[a, j] * minv_t[j]
-        v[a] = s
+    matvec(J, minv_t, v)
     Lam = np.empty((6, 6))
     cartesian_inertia(M, J, Lam, scratch)
     g = np.empty(n)
     rb.gravity_torques(chain, rb.C_MASS_NOM, gravity, o, w, c, g)
+    lv = np.empty(6)
+    matvec(Lam, v, lv)
     for j in range(n):
         s = 0.0
         for a in range(6):
-            z = 0.0
-            for b in range(6):
-                z += Lam[a, b] * v[b]
-            s += J[a, j] * (F[a] - z)
+            s += J[a, j] * (F[a] - lv[a])
         u[j] = s + tau0[j] + g[j]
 
 
