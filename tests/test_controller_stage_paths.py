@@ -5,13 +5,17 @@ its release, a guard trip and a guard reset."""
 
 from __future__ import annotations
 
+import inspect
+
 import golden
 import numpy as np
 import pytest
 
+from anycontact.common.control import kernels as kern
 from anycontact.common.control.law import ControlInput, make_law
-from anycontact.common.control.safety import SafetyConfig
-from anycontact.common.control.stage import ControlStage
+from anycontact.common.control.modes import OUTPUT_ARGS
+from anycontact.common.control.safety import FILTER_ARGS, SafetyConfig
+from anycontact.common.control.stage import _CYCLE_FILTER, _CYCLE_OUT, ControlStage
 from anycontact.common.robot_params import load_robot_params
 
 
@@ -62,3 +66,19 @@ def test_the_single_call_path_equals_the_step_by_step_path(mode: str) -> None:
     assert tripped_seen and not fused.safety.tripped, "the trace must trip the guard and reset it"
     assert fused.safety.counters == plain.safety.counters
     assert lf.counters == lp.counters and lf.counters["recaptures" if mode.startswith("imp") else "cycles"] > 0
+
+
+def _parameters(kernel) -> list[str]:
+    """A compiled kernel's parameter names, in order."""
+    return list(inspect.signature(kernel.py_func).parameters)
+
+
+def test_the_named_argument_layouts_match_the_kernels_they_feed() -> None:
+    """The stage picks single items of the controller's and the safety layer's argument tuples by name
+    (OUTPUT_ARGS, FILTER_ARGS): each name list must be the kernel's own parameter list, so that a
+    kernel parameter added, removed or reordered fails here instead of feeding a wrong array."""
+    assert list(OUTPUT_ARGS) == _parameters(kern.controller_output)
+    assert list(FILTER_ARGS) == _parameters(kern.safety_filter)[10:]
+    picked = [*_CYCLE_OUT(OUTPUT_ARGS), "tripped", *_CYCLE_FILTER(FILTER_ARGS)]  # the getters applied to the names
+    assert picked == _parameters(kern.control_cycle_at)[2:]
+    assert set(kern.CYCLE_ARRAYS).isdisjoint(picked)  # a table array is never also an argument

@@ -100,6 +100,15 @@ def delay_compensated(g: ImpedanceGains, tau_v: float, tau_p: float) -> Impedanc
     return replace(g, M_d=M_d, K_d=K_d)
 
 
+#: The names of :meth:`ContactController.output_args`' items, in order (the parameters of
+#: :func:`~anycontact.common.control.kernels.controller_output`): callers that take single items
+#: (the control stage's single-call path) pick them by these names, never by a bare position.
+OUTPUT_ARGS: tuple[str, ...] = (
+    "law", "chain", "M", "cq", "q", "qd", "capture", "q_hold", "K_q", "D_q", "link", "p_link",
+    "max_apparent_mass", "rank_tol", "ck_p_link", "x", "J", "xd", "jdot_qd", "Minv_Jt", "A", "Lam", "scratch",
+    "ref_R", "ref_t", "x_d", "F_d", "F_hat", "K_a", "K_d", "K_N", "Md_inv", "chosen_inertia", "error", "tau_law",
+    "tau", "delta", "w")
+
 class ContactController:
     """Mode/phase state machine around the laws of :mod:`anycontact.common.control.laws` (one robot)."""
 
@@ -249,6 +258,7 @@ class ContactController:
         if kind != kern.LAW_HOLD:
             ck.link = self.contact_link
         capture, self._capture = self._capture, False
+        # the order of OUTPUT_ARGS
         return (kind, model.chain, model.M, model.cq, model.q, model.qd, capture, self.q_hold, float(hold.K_q),
                 float(hold.D_q), self.contact_link, self.contact_p, ck.max_apparent_mass, ck.rank_tol, ck.p_link, ck.x,
                 ck.J, ck.xd, ck.jdot_qd, ck.Minv_Jt, ck.A, ck.Lam, ck._scratch, self.ref_R, self.ref_t, self.x_d,

@@ -34,6 +34,12 @@ if TYPE_CHECKING:  # the model is only passed in: importing this module stays li
     from anycontact.common.lwr_model import LwrModel
     from anycontact.common.robot_params import RobotParams
 
+#: The names of :meth:`SafetyLayer.filter_args`' items, in order (the parameters of
+#: :func:`~anycontact.common.control.kernels.safety_filter` after the contact point's velocity).
+FILTER_ARGS: tuple[str, ...] = ("qd_limit", "q_lo", "q_hi", "cartesian", "guard_links", "lo", "hi", "v2_max", "horizon",
+                                "brake", "tau_limit", "dtau_limit", "tau_prev", "out", "report")
+
+
 class SafetyLayer:
     """Saturation, rate limit, non-finite and Cartesian/joint guards (see the module docstring)."""
 
@@ -144,7 +150,7 @@ class SafetyLayer:
     def filter_args(self) -> tuple:
         """The layer's own arguments of :func:`anycontact.common.control.kernels.safety_filter` (after
         the contact point's velocity): limits, guard settings, the torque history, ``out``, the report."""
-        if self._filter_args is None:  # the same arrays and settings every cycle: built once
+        if self._filter_args is None:  # the same arrays and settings every cycle: built once, in FILTER_ARGS' order
             c = self.config
             self._filter_args = (self.qd_limit, self.q_lo, self.q_hi, c.enabled_cartesian, self._guard_links,
                                  self.box_min, self.box_max, self._v2_max, float(c.horizon_s), float(c.brake_damping),

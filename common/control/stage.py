@@ -18,6 +18,7 @@ saturation, rate limit). The result is finite and inside the torque limits by co
 from __future__ import annotations
 
 import threading
+from operator import itemgetter
 from typing import Any
 
 import numpy as np
@@ -27,12 +28,24 @@ from anycontact.common.control import kernels as kern
 from anycontact.common.control.contact_law import ContactLaw
 from anycontact.common.control.gains import GainError, apply_request
 from anycontact.common.control.law import ControlInput, Law
-from anycontact.common.control.modes import ContactController
-from anycontact.common.control.safety import SafetyConfig, SafetyLayer
+from anycontact.common.control.modes import OUTPUT_ARGS, ContactController
+from anycontact.common.control.safety import FILTER_ARGS, SafetyConfig, SafetyLayer
 from anycontact.common.kernels import model_terms
 from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
 
+
+def _picker(fields: tuple[str, ...], names: str) -> itemgetter:
+    """An ``itemgetter`` of the items ``names`` (space-separated) of a tuple laid out as ``fields``."""
+    return itemgetter(*(fields.index(n) for n in names.split()))
+
+
+#: what :func:`~anycontact.common.control.kernels.control_cycle_at` takes as arguments (what the law
+#: chose this cycle, the scalars), from the contact controller's output arguments and the safety
+#: layer's filter arguments; every never-replaced array comes through the address table instead
+_CYCLE_OUT = _picker(OUTPUT_ARGS, "law capture K_q D_q link max_apparent_mass rank_tol F_hat K_a K_d K_N Md_inv "
+                                  "chosen_inertia error w")
+_CYCLE_FILTER = _picker(FILTER_ARGS, "cartesian v2_max horizon brake")
 
 def apparent_rotor_inertia(params: RobotParams) -> np.ndarray:
     """B_θ = B / (B/B_θ) [kg m²]: the rotor inertia the KRC's torque loop leaves visible.
@@ -113,9 +126,8 @@ class ControlStage:
             self._cycle_table = table_of(self.cycle_arrays(out))
             self._cycle_table_of = ctrl
         # the table holds every never-replaced array; what the law chose this cycle and the scalars are arguments
-        rank = kern.control_cycle_at(self._cycle_table.table, model.coriolis_matrix, out[0], out[6], out[8], out[9],
-                                     out[10], out[12], out[13], out[27], out[28], out[29], out[30], out[31], out[32],
-                                     out[33], out[37], safety.tripped, fa[3], fa[7], fa[8], fa[9])
+        rank = kern.control_cycle_at(self._cycle_table.table, model.coriolis_matrix, *_CYCLE_OUT(out), safety.tripped,
+                                     *_CYCLE_FILTER(fa))
         ctrl.finish(rank)
         ck = ctrl.ck
         return safety.after_filter(model, ck.x if law != "hold" else safety._no_point,
@@ -128,12 +140,14 @@ class ControlStage:
         t, fa = self.model.terms_args(), self.safety.filter_args()
         by_name = dict(zip(("M_pin", "C_pin", "g_pin", "nle_pin", "q", "qd", "added_inertia"), t[:7], strict=True))
         by_name.update(zip(("z_offset", "axis", "M", "C", "g", "nle", "cq", "chain", "rot"), t[8:], strict=True))
-        by_name.update(q_hold=out[7], p_link=out[11], tau_law=out[34], tau=out[35], delta=out[36])
-        by_name.update(zip(("ck_p_link", "x", "J", "xd", "jdot_qd", "Minv_Jt", "A", "Lam", "scratch", "ref_R", "ref_t",
-                            "x_d", "F_d"), out[14:27], strict=True))
-        by_name.update(zip(("qd_limit", "q_lo", "q_hi"), fa[:3], strict=True))
-        by_name.update(zip(("guard_links", "box_min", "box_max"), fa[4:7], strict=True))
-        by_name.update(zip(("tau_limit", "dtau_limit", "tau_prev", "out", "report"), fa[10:], strict=True))
+        named_out = dict(zip(OUTPUT_ARGS, out, strict=True))
+        named_fa = dict(zip(FILTER_ARGS, fa, strict=True))
+        by_name.update((k, named_out[k]) for k in ("q_hold", "p_link", "tau_law", "tau", "delta", "ck_p_link", "x", "J",
+                                                   "xd", "jdot_qd", "Minv_Jt", "A", "Lam", "scratch", "ref_R", "ref_t",
+                                                   "x_d", "F_d"))
+        by_name.update(box_min=named_fa["lo"], box_max=named_fa["hi"])
+        by_name.update((k, named_fa[k]) for k in ("qd_limit", "q_lo", "q_hi", "guard_links", "tau_limit",
+                                                  "dtau_limit", "tau_prev", "out", "report"))
         return [by_name[k] for k in kern.CYCLE_ARRAYS]
 
     # -- run-time changes (any thread) -----------------------------------------------------------
