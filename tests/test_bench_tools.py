@@ -40,3 +40,26 @@ def test_bench_loop_override_parses_service_key_json_value() -> None:
     for bad in ("robot=1", "send_in_callback=false", ".x=1", "robot.=1"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_override(bad)
+
+
+def test_bench_loop_cpu_share_per_service_from_proc() -> None:
+    """``bench loop``'s CPU per service: a child named as a service that burns CPU shows under its
+    name, a share of one core between 0 and 100 %, and the root process as ``launcher``."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from anycontact.bench.loop import cpu_percent, cpu_ticks
+
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.6: pass\ntime.sleep(5)"
+    child = subprocess.Popen([sys.executable, "-c", burn, "anycontact.services.run_service", "burner"])
+    try:
+        before, t0 = cpu_ticks(os.getpid()), time.monotonic()
+        time.sleep(1.5)
+        share = cpu_percent(before, cpu_ticks(os.getpid()), time.monotonic() - t0)
+    finally:
+        child.kill()
+        child.wait()
+    assert "launcher" in share and "burner" in share
+    assert 10.0 < share["burner"] <= 105.0  # it burned up to 0.6 s of the 1.5 s window

@@ -23,7 +23,10 @@ Configurations, each at every ``--periods`` value (default 5 ms and 1 ms):
 For each it reports, over the commanding cycles measured after the robot is in torque mode:
 cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses, and exact p50 /
 p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
-The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. JSON goes to
+The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
+also report each service's share of one core over the measured seconds (``cpu_percent``, from the
+processes' CPU time in /proc) and the estimator's / controller's wait counters (``wait_counters``:
+``hot_*`` with ``wait = "hot"``, see :class:`anycontact.common.rt.HotWorker`). JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
