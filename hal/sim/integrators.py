@@ -24,6 +24,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
+from anycontact.common.array_table import AddressTable
 from anycontact.hal.sim import period_kernel as pk
 from anycontact.hal.sim import rigid_body as rb
 from anycontact.hal.sim.human import VirtualHuman
@@ -119,12 +120,12 @@ class CompiledIntegrator:
         self.hc = np.zeros((MAX_CONTACTS, pk.HC_COLS))
         self.hout = np.zeros((MAX_CONTACTS, 6))
         self.ws = pk.Workspace(n)
-        self._args: list[tuple | None] = [None] * (MAX_CONTACTS + 1)  # run_period's arguments per contact count
+        self._tables: list[AddressTable | None] = [None] * (MAX_CONTACTS + 1)  # run_period_at's, per contact count
         self._loaded: list = []  # the contacts whose rows ``hc`` holds (their point/force: views on ``hout``)
         self.reset()
         # load the compiled period now (numba's cache: 0.1-0.3 s on this machine kind), not in the first
         # period of a real-time run; with no ticks it only sets arm.tau_J from the current state
-        pk.run_period(0.0, 0, pk.LAW_JOINT, False, False, False, *self._args_for(0))
+        pk.run_period_at(self._table_for(0), 0.0, 0, pk.LAW_JOINT, False, False, False)
         self.qpos[:] = self._qpos_end
 
     @staticmethod
@@ -171,21 +172,23 @@ class CompiledIntegrator:
         # the switches as plain scalars (the kernel stores them): no numpy item writes per period
         # the active contacts' point_world / force_world are views on hout's rows (_load_contacts): the
         # kernel's contact points and forces reach them without a copy
-        pk.run_period(t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0, *self._args_for(nc))
+        pk.run_period_at(self._table_for(nc), t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0)
         # mj_data's kinematics as after mj_step: those of the last step's start (run_period left
         # qpos at it and the period's end in _qpos_end)
         mujoco.mj_kinematics(arm.model, arm.data)
         self.qpos[:] = self._qpos_end
 
-    def _args_for(self, nc: int) -> tuple:
-        args = self._args[nc]
-        if args is None:
-            args = self._args[nc] = self._run_period_args(nc)
-        return args
+    def _table_for(self, nc: int) -> np.ndarray:
+        """run_period_at's address table for ``nc`` contacts (built on first use, then reused)."""
+        tab = self._tables[nc]
+        if tab is None:
+            tab = self._tables[nc] = AddressTable(self._run_period_args(nc), pk.PERIOD_LAYOUT)
+        return tab.table
 
     def _run_period_args(self, nc: int) -> tuple:
-        """run_period's arguments after its scalars for ``nc`` contacts: every one an array that lives as long
-        as the arm (updated in place, never rebound), so the tuple is built once per contact count."""
+        """run_period's arrays (:data:`~anycontact.hal.sim.period_kernel.PERIOD_ARRAYS`) for ``nc`` contacts:
+        every one lives as long as the arm (updated in place, never rebound), so their address table
+        is built once per contact count."""
         arm, ctrl, ws = self.arm, self.controller, self.ws
         return (
             self.chain, self.chain_nom, self.rot, self.sc, self.flags, self.frictionloss, self.qpos, self.qvel,

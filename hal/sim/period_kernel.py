@@ -36,6 +36,7 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
 from anycontact.hal.sim import rigid_body as rb
 from anycontact.hal.sim import scratch as sb
 from anycontact.hal.sim.cartesian import cartesian_torque
@@ -322,3 +323,27 @@ def run_period(
     for j in range(2 * n):
         qpos_end[j] = qpos[j]
         qpos[j] = qpos_prev[j]
+
+
+#: the arrays of :func:`run_period` that their owners never rebind, in the order of the address table
+#: :func:`run_period_at` reads (:mod:`anycontact.common.array_table`; CompiledIntegrator builds one per
+#: contact count, since ``hc`` and ``hout`` are passed as their first ``nc`` rows)
+_PERIOD_NAMES = ("chain chain_nom rot sc flags frictionloss qpos qvel qpos_prev qvel_prev tau_m y xfrc jt ct nt hc "
+                 "hout clamp_q ws_buf tau_J sensor_bias qpos_end")
+PERIOD_ARRAYS = tuple(_PERIOD_NAMES.split())
+#: how :func:`run_period_at` reads each of :data:`PERIOD_ARRAYS` (AddressTable layout codes: all float64
+#: C-contiguous but the int64 ``flags``)
+PERIOD_LAYOUT = "ffffi" + "f" * 18
+
+
+@nb.njit(cache=True)
+def run_period_at(tab, t0, n_ticks, law, braked, clamped, contact):
+    """:func:`run_period` with its 23 arrays read from the address table ``tab`` (:data:`PERIOD_ARRAYS`):
+    one array argument instead of 23, because after each real-time sleep numba's per-argument type
+    dispatch costs ~1 µs per array (:mod:`anycontact.common.array_table`). Same arithmetic, same
+    results."""
+    run_period(t0, n_ticks, law, braked, clamped, contact, at.f64_2d(tab, 0), at.f64_2d(tab, 1), at.f64_2d(tab, 2),
+               at.f64_1d(tab, 3), at.i64_1d(tab, 4), at.f64_1d(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7),
+               at.f64_1d(tab, 8), at.f64_1d(tab, 9), at.f64_1d(tab, 10), at.f64_1d(tab, 11), at.f64_2d(tab, 12),
+               at.f64_2d(tab, 13), at.f64_1d(tab, 14), at.f64_2d(tab, 15), at.f64_2d(tab, 16), at.f64_2d(tab, 17),
+               at.f64_1d(tab, 18), at.f64_1d(tab, 19), at.f64_1d(tab, 20), at.f64_1d(tab, 21), at.f64_1d(tab, 22))
