@@ -152,6 +152,9 @@ class LwrEmulator:
         self._last_cmd = Command()
         self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
+        arm, sp = self.arm, self.setpoints
+        self.builder.bind(arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, sp.cmd_jnt_pos, self._m_diag, sp.cmd_jnt_pos,
+                          sp.offset)  # fmt: skip
         self.reset()
 
     # -- construction helpers ------------------------------------------------------------------
@@ -432,10 +435,8 @@ class LwrEmulator:
     def _measure(self, m: Measurement, check_limits: bool) -> bool:
         """The measurement's physical and commanded fields (:meth:`MeasurementBuilder.measure`); False
         (nothing measured) when ``check_limits`` and the true state violates a limit."""
-        arm, sp = self.arm, self.setpoints
-        cart = sp.cart_offset if self.state == _CMD and self.strategy == _CARTESIAN else None
-        return self.builder.measure(m, arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, self.time, sp.cmd_jnt_pos, self.rng,
-                                    self._m_diag, (sp.cmd_jnt_pos, sp.offset, cart), check_limits)  # fmt: skip
+        cart = self.setpoints.cart_offset if self.state == _CMD and self.strategy == _CARTESIAN else None
+        return self.builder.measure(m, self.time, self.rng, cart, check_limits)
 
 
 def compile_kernels() -> None:

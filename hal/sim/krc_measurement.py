@@ -31,6 +31,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
+from anycontact.common.array_table import AddressTable
 from anycontact.common.estimation import kernels as ek
 from anycontact.common.estimation.residual import MomentumResidual, ResidualConfig
 from anycontact.common.lwr_model import LwrModel
@@ -223,6 +225,31 @@ def period_end_kernel(check, consts, scratch, cmd_jnt_pos, offset, cart_offset, 
     return True
 
 
+#: the arrays of :func:`period_end_kernel` that never change between periods, in the order of the address
+#: table :func:`period_end_at` reads (:meth:`MeasurementBuilder.bind` builds it once); ``scalars`` = [gravity,
+#: flange_z, enc_noise, enc_res, trq_noise, ambient, dt] (the SCL_* offsets)
+END_ARRAYS = ("consts", "scratch", "cmd_jnt_pos", "offset", "chain", "q", "qd", "tau_J", "bank", "q_cmd", "tau_m", "T",
+              "M", "g", "m_diag", "res_K", "res_cfg_f", "res_cfg_i", "res_S", "res_state_f", "res_state_i", "scalars")
+SCL_GRAV, SCL_FLANGE, SCL_ENC_NOISE, SCL_ENC_RES, SCL_TRQ_NOISE, SCL_AMBIENT, SCL_DT = range(7)
+SCL_SIZE = 7
+
+
+@nb.njit(cache=True)
+def period_end_at(tab, check, row, t, cart_offset, krl_int, krl_real, floats):
+    """:func:`period_end_kernel` with its never-changing arrays and constants read from the address table
+    ``tab`` (:data:`END_ARRAYS`): what differs per period (the noise row, the sample time ``t`` [s], the
+    Cartesian offset in use, the measurement object's KRL arrays and float block) stays an argument, 5
+    arrays instead of 25 (why: :mod:`anycontact.common.array_table`). Same arithmetic, same results."""
+    sc = at.f64_1d(tab, 21)
+    return period_end_kernel(check, at.f64_1d(tab, 0), at.f64_1d(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
+                             cart_offset, krl_int, krl_real, at.f64_2d(tab, 4), sc[SCL_GRAV], sc[SCL_FLANGE],
+                             at.f64_1d(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7), at.f64_3d(tab, 8), row, sc[SCL_ENC_NOISE],
+                             sc[SCL_ENC_RES], sc[SCL_TRQ_NOISE], at.f64_1d(tab, 9), at.f64_1d(tab, 10),
+                             sc[SCL_AMBIENT], sc[SCL_DT], at.f64_1d(tab, 11), floats, at.f64_2d(tab, 12),
+                             at.f64_1d(tab, 13), at.f64_1d(tab, 14), t, at.f64_1d(tab, 15), at.f64_1d(tab, 16),
+                             at.i64_1d(tab, 17), at.f64_2d(tab, 18), at.f64_1d(tab, 19), at.i64_1d(tab, 20))
+
+
 class MeasurementBuilder:
     """Fills a :class:`Measurement` from the arm's state (module docstring). One per emulator."""
 
@@ -259,6 +286,7 @@ class MeasurementBuilder:
         self._consts[0:n] = self.trq_bias
         self._consts[n : 2 * n] = self.tau_max
         self.trq_bias, self.tau_max = self._consts[0:n], self._consts[n : 2 * n]  # one copy of each
+        self._table: AddressTable | None = None  # period_end_at's (bind)
 
     def reset(self) -> None:
         self.residual.reset()
@@ -272,19 +300,33 @@ class MeasurementBuilder:
         self._consts[2 * n : 5 * n] = lo
         self._consts[5 * n : 8 * n] = hi
 
-    def measure(self, m: Measurement, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray, tau_m: np.ndarray,
-                time: float, q_cmd: np.ndarray, rng: np.random.Generator, m_diag: np.ndarray,
-                commanded: tuple[np.ndarray, np.ndarray, np.ndarray | None],
-                check_limits: bool = False) -> bool:
-        """The period's physical fields: msrJntPos (noise, quantisation), msrJntTrq (bias, noise), the
-        nominal model at msrJntPos (massMatrix, gravity, msrCartPos, jacobian; its diagonal into
-        ``m_diag``), cmdCartPos at ``q_cmd``, the drive temperatures (compiled, one call:
-        :func:`period_end_kernel`, which also advances the KRC's residual and its TCP wrench).
+    def bind(self, q: np.ndarray, qd: np.ndarray, tau_J: np.ndarray, tau_m: np.ndarray, q_cmd: np.ndarray,
+             m_diag: np.ndarray, cmd_jnt_pos: np.ndarray, offset: np.ndarray) -> None:
+        """The owner's arrays :meth:`measure` reads and writes, given once (they must live as long as this
+        builder and be updated in place, never rebound: their addresses go into the kernel's address
+        table, :data:`END_ARRAYS`). ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true
+        joint torques and ``tau_m`` the motor torques of the period's end [Nm]; ``q_cmd`` the joint
+        position whose flange frame is cmdCartPos; ``m_diag`` gets diag(M) at msrJntPos; ``cmd_jnt_pos``
+        and ``offset`` fill cmdJntPos and its FRI offset."""
+        p = self.params
+        scalars = np.zeros(SCL_SIZE)
+        scalars[SCL_GRAV], scalars[SCL_FLANGE] = p.gravity, p.flange_z_offset
+        scalars[SCL_ENC_NOISE], scalars[SCL_ENC_RES], scalars[SCL_TRQ_NOISE] = self.enc_noise, self.enc_res, self.trq_noise
+        scalars[SCL_AMBIENT], scalars[SCL_DT] = p.temperature_ambient, self.period
+        arrays = (self._consts, self._scratch, cmd_jnt_pos, offset, self.chain, q, qd, tau_J, self._bank, q_cmd, tau_m,
+                  self.temperature, self.model.M, self.model.g, m_diag, *self._residual_arrays, scalars)  # fmt: skip
+        self._table = AddressTable(arrays, "f" * 17 + "iffif")
 
-        ``q``, ``qd`` [rad, rad/s]: the true link state; ``tau_J`` the true joint torques and
-        ``tau_m`` the motor torques of the period's end [Nm]; ``time`` the KRC time of the sample [s].
-        ``commanded`` = (cmdJntPos, its FRI offset, cmdCartPosFriOffset or None = identity) fills
-        those fields too (in the same call), and the KRL channel's ints and reals are zeroed.
+    def measure(self, m: Measurement, time: float, rng: np.random.Generator, cart: np.ndarray | None,
+                check_limits: bool = False) -> bool:
+        """The period's physical fields from the arrays given to :meth:`bind`: msrJntPos (noise,
+        quantisation), msrJntTrq (bias, noise), the nominal model at msrJntPos (massMatrix, gravity,
+        msrCartPos, jacobian; its diagonal into ``m_diag``), cmdCartPos at ``q_cmd``, the drive
+        temperatures (compiled, one call: :func:`period_end_at`, which also advances the KRC's residual
+        and its TCP wrench). ``time`` is the KRC time of the sample [s].
+
+        cmdJntPos, its FRI offset and cmdCartPosFriOffset (``cart``, None = identity) fill those fields
+        too (in the same call), and the KRL channel's ints and reals are zeroed.
         ``check_limits``: the true state is checked against the bounds of :meth:`set_limits` first and
         a violation returns False with nothing measured or advanced (the caller stops the arm and
         measures again without the check); otherwise True."""
@@ -292,17 +334,11 @@ class MeasurementBuilder:
             rng.standard_normal(out=self._bank)  # the next periods' draws, in the order they are used
             self._bank_rng, self._bank_row = rng, 0
         row = self._bank_row
-        mod = self.model
-        p = self.params
-        cmd_pos, off, cart = commanded
-        if cart is None:
-            cart = self._identity
-        ok = period_end_kernel(
-            check_limits, self._consts, self._scratch, cmd_pos, off, cart, m.krl.int, m.krl.real, self.chain,
-            p.gravity, p.flange_z_offset, q, qd, tau_J, self._bank, row, self.enc_noise, self.enc_res, self.trq_noise,
-            q_cmd, tau_m, p.temperature_ambient, self.period, self.temperature, m.floats, mod.M, mod.g, m_diag,
-            float(time), *self._residual_arrays,
-        )  # fmt: skip
+        if self._table is None:
+            raise RuntimeError("MeasurementBuilder.measure before bind()")
+        krl = m.krl
+        ok = period_end_at(self._table.table, check_limits, row, float(time), self._identity if cart is None else cart,
+                           krl.int, krl.real, m.floats)  # fmt: skip
         if ok:
             self._bank_row = row + 1
         return ok
