@@ -241,11 +241,12 @@ def period_end_at(tab, check, row, t, cart_offset, krl_int, krl_real, floats):
     Cartesian offset in use, the measurement object's KRL arrays and float block) stays an argument, 5
     arrays instead of 25 (why: :mod:`anycontact.common.array_table`). Same arithmetic, same results."""
     sc = at.f64_1d(tab, 21)
+    enc_noise, enc_res, trq_noise = sc[SCL_ENC_NOISE], sc[SCL_ENC_RES], sc[SCL_TRQ_NOISE]
     return period_end_kernel(check, at.f64_1d(tab, 0), at.f64_1d(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
                              cart_offset, krl_int, krl_real, at.f64_2d(tab, 4), sc[SCL_GRAV], sc[SCL_FLANGE],
-                             at.f64_1d(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7), at.f64_3d(tab, 8), row, sc[SCL_ENC_NOISE],
-                             sc[SCL_ENC_RES], sc[SCL_TRQ_NOISE], at.f64_1d(tab, 9), at.f64_1d(tab, 10),
-                             sc[SCL_AMBIENT], sc[SCL_DT], at.f64_1d(tab, 11), floats, at.f64_2d(tab, 12),
+                             at.f64_1d(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7), at.f64_3d(tab, 8), row,
+                             enc_noise, enc_res, trq_noise, at.f64_1d(tab, 9), at.f64_1d(tab, 10), sc[SCL_AMBIENT],
+                             sc[SCL_DT], at.f64_1d(tab, 11), floats, at.f64_2d(tab, 12),
                              at.f64_1d(tab, 13), at.f64_1d(tab, 14), t, at.f64_1d(tab, 15), at.f64_1d(tab, 16),
                              at.i64_1d(tab, 17), at.f64_2d(tab, 18), at.f64_1d(tab, 19), at.i64_1d(tab, 20))
 
@@ -311,7 +312,8 @@ class MeasurementBuilder:
         p = self.params
         scalars = np.zeros(SCL_SIZE)
         scalars[SCL_GRAV], scalars[SCL_FLANGE] = p.gravity, p.flange_z_offset
-        scalars[SCL_ENC_NOISE], scalars[SCL_ENC_RES], scalars[SCL_TRQ_NOISE] = self.enc_noise, self.enc_res, self.trq_noise
+        scalars[SCL_ENC_NOISE], scalars[SCL_ENC_RES] = self.enc_noise, self.enc_res
+        scalars[SCL_TRQ_NOISE] = self.trq_noise
         scalars[SCL_AMBIENT], scalars[SCL_DT] = p.temperature_ambient, self.period
         arrays = (self._consts, self._scratch, cmd_jnt_pos, offset, self.chain, q, qd, tau_J, self._bank, q_cmd, tau_m,
                   self.temperature, self.model.M, self.model.g, m_diag, *self._residual_arrays, scalars)  # fmt: skip
