@@ -27,6 +27,8 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   ``SPIN_NS`` before the deadline (p50 ~7-9 µs: the wake-up is usually late by most of it). Spinning
   longer before the work (50 µs to 1 ms, measured) does not lower the work's post-wake cost: a
   compute-only loop is only ~20 % slower after a sleep, so it is the caches, not the clock.
+  The ``floor`` printed with it is the same pacing with no work at all (sleep to each absolute
+  deadline and spin, as SimBackend does, for 2 s): what the figure cannot go below on this host now.
   A compiled call is not free either: numba dispatches on every argument's type, ~0.4 µs per array
   argument warm on these VMs (a 40-array call 18.7 µs against 2.2 µs for one; 39 against 18 µs
   after a sleep), so the per-period kernels take their scratch arrays as one buffer
@@ -48,7 +50,7 @@ from anycontact.bench import write_report
 from anycontact.common import rt
 from anycontact.common.cli_help import parser as cli_parser
 from anycontact.hal.interface import TORQUE_MODE_FLAGS, Command, FriState, Strategy
-from anycontact.hal.sim.backend import SimBackend
+from anycontact.hal.sim.backend import TIMER_SLACK_NS, SimBackend
 from anycontact.hal.sim.emulator import EmulatorConfig, LwrEmulator
 from anycontact.hal.sim.lockstep import ImpedanceHold
 
@@ -123,8 +125,25 @@ def bench_lockstep(seconds: float, period: float, scenario: str | None, loop_hz:
     }
 
 
+def realtime_floor(seconds: float, period: float) -> dict[str, float]:
+    """Thread-CPU per period [µs] of SimBackend's real-time wait alone (sleep to the absolute deadline,
+    spin the last ``SPIN_NS``, timer slack as in real-time pacing), no emulator: the floor of
+    :func:`bench_realtime`'s CPU figure in this process and on this host now."""
+    rt.set_timer_slack(TIMER_SLACK_NS)
+    period_ns = round(period * 1e9)
+    n = round(seconds / period)
+    cpu = np.zeros(n, dtype=np.int64)
+    t0 = time.monotonic_ns()
+    for k in range(n):
+        c0 = time.thread_time_ns()
+        SimBackend._sleep_until(t0 + (k + 1) * period_ns)
+        cpu[k] = time.thread_time_ns() - c0
+    return _percentiles_us(cpu)
+
+
 def bench_realtime(seconds: float, period: float, scenario: str | None, loop_hz: float | None = None) -> dict:
     cfg = EmulatorConfig(period_s=period, scenario=scenario, torque_loop_hz=loop_hz)
+    floor = realtime_floor(2.0, period)
     with SimBackend(cfg, pacing="realtime") as b:
         _wall, cpu, in_cmd = _remote_cycle(b, seconds, period)
         late = b.lateness_ns[: min(b.n_released, len(b.lateness_ns))] * 1e-3
@@ -134,6 +153,7 @@ def bench_realtime(seconds: float, period: float, scenario: str | None, loop_hz:
         "released": len(late),
         "periods_in_command_mode": int(in_cmd),
         "cpu_per_period_us": _percentiles_us(cpu),
+        "floor_cpu_per_period_us": floor,
         "target_cpu_p50_us": CPU_P50_TARGET_US,
         "send_lateness_us": {
             "p50": float(np.percentile(late, 50)),
@@ -224,10 +244,11 @@ def main(argv: list[str]) -> int:
             f"{r['periods_in_command_mode']}/{r['periods']} periods in command mode"
         )
     rtres = bench_realtime(args.rt_seconds, 0.005, scenario, args.torque_loop_hz)
-    lat, cpu = rtres["send_lateness_us"], rtres["cpu_per_period_us"]
+    lat, cpu, floor = rtres["send_lateness_us"], rtres["cpu_per_period_us"], rtres["floor_cpu_per_period_us"]
     print(
         f"realtime  5 ms: CPU/period p50 {cpu['p50']:.0f} us p99 {cpu['p99']:.0f} us (target p50 <= "
-        f"{CPU_P50_TARGET_US:.0f} us); release lateness p50 {lat['p50']:.1f} us p99 {lat['p99']:.1f} us "
+        f"{CPU_P50_TARGET_US:.0f} us; floor, the pacing alone: p50 {floor['p50']:.0f} us); "
+        f"release lateness p50 {lat['p50']:.1f} us p99 {lat['p99']:.1f} us "
         f"(target p99 <= {JITTER_P99_TARGET_US:.0f} us); skipped periods {rtres['skipped_periods']}"
     )
     prof = [profile(min(args.seconds, 5.0), 0.005, scenario)]
