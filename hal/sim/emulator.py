@@ -108,6 +108,11 @@ class LwrEmulator:
         cfg.validate(p.n)
         self.n = n = p.n
         self.period = float(cfg.period_s)
+        # the KRC clock in whole ns when the period is a whole number of ns: N / 1e9 is the double
+        # round(t + period, 9) gives (checked for 1e6-4e6 periods of 1..100 ms) without the
+        # string-based round() (~9 µs right after a real-time sleep, 1 µs warm)
+        self._period_ns = round(self.period * 1e9)
+        self._whole_ns = abs(self.period * 1e9 - self._period_ns) < 1e-6
         self.n_sub = round(cfg.period_s / cfg.physics_dt)
         loop_hz = p.torque_loop_rate_hz if cfg.torque_loop_hz is None else cfg.torque_loop_hz
         self.loop_decimation = max(1, round(1.0 / (loop_hz * cfg.physics_dt)))  # physics steps per tick
@@ -179,6 +184,7 @@ class LwrEmulator:
         self.controller.reset_observer()
         self.human.reset()
         self.time = 0.0
+        self._time_ns = 0
         self._seq = 0
         self._refl = 0
         self.state = FriState.OFF
@@ -263,7 +269,11 @@ class LwrEmulator:
         else:
             self.setpoints.hold(self._m_diag)
         self._integrate()
-        self.time = round(self.time + self.period, 9)
+        if self._whole_ns:
+            self._time_ns += self._period_ns
+            self.time = self._time_ns / 1e9
+        else:
+            self.time = round(self.time + self.period, 9)
         self._seq = (self._seq + 1) & 0xFFFF
         # 6. safety (in the measurement's compiled call) and 7. MSR_k+1
         self._fill_measurement(check_limits=not self.arm.braked)
