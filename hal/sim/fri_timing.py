@@ -100,61 +100,75 @@ class FriLinkStatistics:
         self.quality = FriQuality.UNACCEPTABLE
 
     def record(self, answer_latency_s: float | None) -> bool:
-        """Record the answer of one packet; returns True when it was in time (not a miss)."""
+        """Record the answer of one packet; returns True when it was in time (not a miss).
+
+        Written with local names and the statistics' update inline: it runs once a period right after
+        the real-time sleep, where every attribute lookup and call costs several times its warm cost
+        (the statistics of the module docstring and the first level whose bounds they meet)."""
         in_time = answer_latency_s is not None and 0.0 <= answer_latency_s <= self.period
         i = self._i
-        if self._n == self.window:  # the oldest packet leaves the window
-            if self._ok[i]:
-                self._n_ok -= 1
-                self._sum -= self._lat[i]
-            if self._has_d[i]:
-                self._n_d -= 1
-                self._sum_d -= self._dlat[i]
-        lat = float(answer_latency_s) if in_time else 0.0
-        self._ok[i] = in_time
-        self._lat[i] = lat
-        self._has_d[i] = False
-        self._dlat[i] = 0.0
+        ok, lat_w, has_d, dlat_w = self._ok, self._lat, self._has_d, self._dlat
+        w = self.window
+        n = self._n
+        n_ok, total, n_d, total_d = self._n_ok, self._sum, self._n_d, self._sum_d
+        if n == w:  # the oldest packet leaves the window
+            if ok[i]:
+                n_ok -= 1
+                total -= lat_w[i]
+            if has_d[i]:
+                n_d -= 1
+                total_d -= dlat_w[i]
+        else:
+            n += 1
+        s = self.stats
         if in_time:
-            self._n_ok += 1
-            self._sum += lat
-            if self._prev_lat is not None:
-                d = abs(lat - self._prev_lat)
-                self._has_d[i] = True
-                self._dlat[i] = d
-                self._n_d += 1
-                self._sum_d += d
+            lat = float(answer_latency_s)
+            ok[i] = True
+            lat_w[i] = lat
+            n_ok += 1
+            total += lat
+            prev = self._prev_lat
+            if prev is not None:
+                d = abs(lat - prev)
+                has_d[i] = True
+                dlat_w[i] = d
+                n_d += 1
+                total_d += d
+            else:
+                has_d[i] = False
+                dlat_w[i] = 0.0
             self._prev_lat = lat
             self.consecutive_misses = 0
         else:
+            ok[i] = False
+            lat_w[i] = 0.0
+            has_d[i] = False
+            dlat_w[i] = 0.0
             self.consecutive_misses += 1
-            self.stats.miss_counter += 1
-        self._i = (i + 1) % self.window
-        self._n = min(self._n + 1, self.window)
+            s.miss_counter += 1
+        self._i = i + 1 if i + 1 < w else 0
+        self._n = n
         self._since_resum += 1
-        if self._since_resum >= 10 * self.window:  # bound the running sums' rounding drift
+        if self._since_resum >= 10 * w:  # bound the running sums' rounding drift
             self._since_resum = 0
-            n = self._n
-            self._n_ok = sum(self._ok[:n])
-            self._sum = math.fsum(self._lat[:n])
-            self._n_d = sum(self._has_d[:n])
-            self._sum_d = math.fsum(self._dlat[:n])
-        self._update()
+            n_ok = sum(ok[:n])
+            total = math.fsum(lat_w[:n])
+            n_d = sum(has_d[:n])
+            total_d = math.fsum(dlat_w[:n])
+        self._n_ok, self._sum, self._n_d, self._sum_d = n_ok, total, n_d, total_d
+        # the statistics and the quality level
+        rate = n_ok / n
+        s.answer_rate = rate
+        s.miss_rate = miss = 1.0 - rate
+        s.latency = latency = total / n_ok if n_ok else 0.0
+        s.jitter = jitter = total_d / n_d if n_d else 0.0
+        if self.consecutive_misses > self.thresholds.max_consecutive_misses or rate == 0.0:
+            self.quality = _UNACCEPTABLE
+        else:
+            for level, miss_max, lat_max, jit_max in self._levels:
+                if miss <= miss_max and latency <= lat_max and jitter <= jit_max:
+                    self.quality = level
+                    break
+            else:
+                self.quality = _UNACCEPTABLE
         return in_time
-
-    def _update(self) -> None:
-        s, n, n_ok = self.stats, self._n, self._n_ok
-        s.answer_rate = n_ok / n
-        s.miss_rate = 1.0 - s.answer_rate
-        s.latency = self._sum / n_ok if n_ok else 0.0
-        s.jitter = self._sum_d / self._n_d if self._n_d else 0.0
-        self.quality = self._level()
-
-    def _level(self) -> FriQuality:
-        s = self.stats
-        if self.consecutive_misses > self.thresholds.max_consecutive_misses or s.answer_rate == 0.0:
-            return _UNACCEPTABLE
-        for level, miss, lat, jit in self._levels:
-            if s.miss_rate <= miss and s.latency <= lat and s.jitter <= jit:
-                return level
-        return _UNACCEPTABLE
