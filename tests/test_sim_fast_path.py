@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from anycontact.common.array_table import AddressTable
 from anycontact.common.lwr_model import LwrModel
 from anycontact.hal.interface import CARTESIAN_IMPEDANCE_FLAGS, Command, FriState, Strategy
 from anycontact.hal.krl_channel import MODE_COMMAND, KrlRequester
@@ -159,3 +160,85 @@ def test_integrator_is_a_validated_config_switch():
     assert EmulatorConfig.from_dict({"integrator": "reference"}).integrator == "reference"
     with pytest.raises(ValueError, match="integrator"):
         EmulatorConfig.from_dict({"integrator": "fast-ish"})
+
+
+def test_address_tables_point_at_the_live_arrays():
+    """The per-period kernels read their arrays through address tables built once (run_period_at,
+    period_end_at): after resets, a clamp, a brake stop and its acknowledgement, a scenario change and
+    command mode, every table entry must still be the array its owner holds (an owner that rebinds one
+    would leave the kernel writing into the old array)."""
+    emu = LwrEmulator(EmulatorConfig(scenario="paper_impedance_pushes", seed=2))
+    hold = ImpedanceHold()
+    m = emu.measurement
+    for _ in range(500):  # a push from 2 s on: the tables of 0 and 1 contacts
+        m = emu.step(hold.answer(m), 2e-4)
+    emu.clamp_links(True)
+    emu.step(None, None)
+    emu.clamp_links(False)
+    emu._brake_stop(0, "test")
+    emu.step(None, None)
+    emu.acknowledge_errors()
+    emu.set_scenario(None)
+    emu.reset()
+    emu.step(None, None)
+    it, b = emu.integrator, emu.builder
+    built = [nc for nc, t in enumerate(it._tables) if t is not None]
+    assert built == [0, 1]
+    for nc in built:  # the addresses and shapes of what the owners hold now (hc, hout: fresh slices)
+        now = AddressTable(it._run_period_args(nc), pk.PERIOD_LAYOUT).table
+        assert np.array_equal(now, it._tables[nc].table)
+    assert b._table.stale(_measurement_arrays(emu)) == []
+
+
+def _measurement_arrays(emu: LwrEmulator) -> tuple:
+    """The arrays of period_end_kernel in the order of krc_measurement.END_ARRAYS but the last (scalars)."""
+    b, arm, sp = emu.builder, emu.arm, emu.setpoints
+    return (b._consts, b._scratch, sp.cmd_jnt_pos, sp.offset, b.chain, arm.q, arm.qd, arm.tau_J, b._bank,
+            sp.cmd_jnt_pos, arm.tau_m_applied, b.temperature, b.model.M, b.model.g, emu._m_diag,
+            *b.residual.kernel_arrays())  # fmt: skip
+
+
+def _argument_calls(emu: LwrEmulator, patch: pytest.MonkeyPatch) -> list[str]:
+    """Replace the table calls by the kernels they wrap, with every array passed as an argument; the
+    returned list gets the name of each replaced call made."""
+    from anycontact.hal.sim import krc_measurement as km
+
+    it, b = emu.integrator, emu.builder
+    calls: list[str] = []
+
+    def run_period_at(tab, t0, n_ticks, law, braked, clamped, contact):
+        calls.append("run_period")
+        nc = next(k for k, t in enumerate(it._tables) if t is not None and t.table is tab)
+        pk.run_period(t0, n_ticks, law, braked, clamped, contact, *it._run_period_args(nc))
+
+    def period_end_at(tab, check, row, t, cart, krl_int, krl_real, floats):
+        calls.append("period_end")
+        a = _measurement_arrays(emu)
+        p = b.params
+        return km.period_end_kernel(check, *a[:4], cart, krl_int, krl_real, a[4], p.gravity, p.flange_z_offset,
+                                    *a[5:9], row, b.enc_noise, b.enc_res, b.trq_noise, a[9], a[10],
+                                    p.temperature_ambient, b.period, a[11], floats, *a[12:15], t, *a[15:])  # fmt: skip
+
+    patch.setattr(pk, "run_period_at", run_period_at)
+    patch.setattr(km, "period_end_at", period_end_at)
+    return calls
+
+
+def test_table_calls_equal_the_argument_calls(monkeypatch):
+    """run_period_at and period_end_at (arrays read from address tables) give bit for bit what
+    run_period and period_end_kernel give with the arrays as arguments, over 3 s with a push."""
+    runs = []
+    for tables in (True, False):
+        emu = LwrEmulator(EmulatorConfig(scenario="paper_impedance_pushes", seed=5, encoder_noise_std=1e-5))
+        calls = [] if tables else _argument_calls(emu, monkeypatch)
+        hold = ImpedanceHold()
+        m = emu.measurement
+        out = []
+        for _ in range(600):  # the first push starts at 2 s
+            m = emu.step(hold.answer(m), 2e-4)
+            out.append(np.concatenate([m.floats, emu.arm.data.qpos, emu.arm.data.qvel]))
+        runs.append(np.array(out))
+        assert emu.integrator._tables[1] is not None  # the push was on
+        assert tables or (calls.count("run_period"), calls.count("period_end")) == (600, 600)
+    assert np.abs(runs[0][-1, :7] - runs[0][0, :7]).max() > 1e-3  # something moved
+    assert np.array_equal(runs[0], runs[1])
