@@ -139,13 +139,18 @@ def _cpu_s(pid: int) -> float:
 
 # --------------------------------------------------------------------------- the floor
 
-def floor_subscriber(robot: str, connect: list[str], listen: list[str], seconds: float, out: str) -> int:
-    """A bare subscriber on ``anycontact/<robot>/**`` whose callback only takes key and payload;
-    writes its CPU share over ``seconds`` (from the first message) to ``out`` as JSON, and which
-    sequence numbers of the robot-cycle streams it received (to tell the publishers' drops, which it
-    misses too, from a recorder's own losses)."""
+def floor_subscriber(robot: str, connect: list[str], listen: list[str], seconds: float, out: str,
+                     mode: str = "drain") -> int:
+    """A bare subscriber on ``anycontact/<robot>/**`` that only takes key and payload; writes its
+    CPU share over ``seconds`` (from the first message) to ``out`` as JSON, and which sequence
+    numbers of the robot-cycle streams it received (to tell the publishers' drops, which it misses
+    too, from a recorder's own losses). ``mode``: ``drain`` receives as the recorder does (a
+    ``FifoChannel`` emptied every ``RECEIVE_PAUSE_S`` by one thread,
+    :func:`~anycontact.services.recorder.receive.drain_until_closed`); ``callback``: a Python
+    callback per sample (what recordings before the batch receive paid, and any callback subscriber)."""
     from anycontact.common.recording.gaps import GapTracker
     from anycontact.common.zenoh_session import ZenohSession, ZenohSettings
+    from anycontact.services.recorder.receive import RECEIVE_PAUSE_S, drain_until_closed
 
     class Seq(msgspec.Struct):
         seq: int = 0
@@ -157,9 +162,7 @@ def floor_subscriber(robot: str, connect: list[str], listen: list[str], seconds:
     dec = msgspec.msgpack.Decoder(Seq)
     counted = ("/robot/state", "/estimator/estimate", "/controller/command", "/robot/timing")
 
-    def callback(sample) -> None:
-        key = str(sample.key_expr)
-        payload = sample.payload.to_bytes()
+    def take(key: str, payload: bytes) -> None:
         n[0] += 1
         if key.endswith(counted):  # the window starts with the first robot-cycle message
             seq = dec.decode(payload).seq
@@ -167,14 +170,31 @@ def floor_subscriber(robot: str, connect: list[str], listen: list[str], seconds:
             seen.setdefault(key.split("/", 2)[-1], []).append(seq)
             first.set()
 
+    def on_batch(batch: list[tuple[str, bytes]]) -> None:
+        for key, payload in batch:
+            take(key, payload)
+
     settings = ZenohSettings(mode="peer", connect=connect, listen=listen or ["tcp/127.0.0.1:0"])
     with ZenohSession(settings) as zs:
-        zs.subscriber(f"anycontact/{robot}/**", callback)
+        drainer = None
+        if mode == "callback":
+            zs.subscriber(f"anycontact/{robot}/**", lambda sample: take(str(sample.key_expr),
+                                                                      sample.payload.to_bytes()))
+        else:
+            import zenoh
+
+            sub = zs.session.declare_subscriber(f"anycontact/{robot}/**", zenoh.handlers.FifoChannel(20000))
+            drainer = threading.Thread(target=drain_until_closed, args=(sub.handler, on_batch, RECEIVE_PAUSE_S),
+                                       daemon=True)
+            drainer.start()
         first.wait(240)
         c0, w0, n0 = time.process_time(), time.monotonic(), n[0]
         zs.stop.wait(seconds)
         cpu, wall = time.process_time() - c0, time.monotonic() - w0
-        Path(out).write_text(json.dumps({"messages": n[0] - n0, "wall_s": wall, "cpu_s": cpu,
+        if drainer is not None:
+            sub.undeclare()
+            drainer.join(5.0)
+        Path(out).write_text(json.dumps({"mode": mode, "messages": n[0] - n0, "wall_s": wall, "cpu_s": cpu,
                                          "cpu_pct_of_core": 100.0 * cpu / max(wall, 1e-9),
                                          "control_missing": {k.split("/", 2)[-1]: v.missing
                                                              for k, v in gaps.streams.items()},
@@ -196,9 +216,10 @@ def lost_by_recorder(floor_seen: dict[str, list[int]], recorded: dict[str, set[i
     return out
 
 
-def _start_floor(robot: str, seconds: float, out: Path, *, connect: str = "", listen: str = "") -> subprocess.Popen:
+def _start_floor(robot: str, seconds: float, out: Path, *, connect: str = "", listen: str = "",
+                 mode: str = "drain") -> subprocess.Popen:
     args = [sys.executable, "-m", "anycontact.bench.recorder", "--floor-subscriber", robot,
-            "--seconds", str(seconds), "--floor-out", str(out)]
+            "--seconds", str(seconds), "--floor-out", str(out), "--floor-mode", mode]
     if connect:
         args += ["--connect", connect]
     if listen:
@@ -228,7 +249,8 @@ def _wait_listening(port: int, timeout: float = 20.0) -> None:
 
 # --------------------------------------------------------------------------- end to end
 
-def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True) -> dict[str, object]:
+def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True, floor_mode: str = "drain",
+               receive_pause_s: float | None = None) -> dict[str, object]:
     robot, port, floor_port = f"bench-{uuid.uuid4().hex[:6]}", free_tcp_port(), free_tcp_port()
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -237,7 +259,9 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
         floor_out = Path(tmp) / "floor.json"
         rec = subprocess.Popen([sys.executable, "-m", "anycontact.services.recorder", "--robot", robot, "--listen",
                                 f"tcp/127.0.0.1:{port}", "--out", str(out), "--compression", compression,
-                                "--report-json", str(report_path)], cwd=child_cwd(), env=env,
+                                "--report-json", str(report_path),
+                                *([] if receive_pause_s is None else ["--receive-pause", str(receive_pause_s)])],
+                               cwd=child_cwd(), env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         floor = None
         gens: list[subprocess.Popen] = []
@@ -245,7 +269,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
             _wait_listening(port)
             if with_floor:  # in the same run: the publishers serve it like the recorder
                 floor = _start_floor(robot, seconds - 1.0, floor_out, connect=f"tcp/127.0.0.1:{port}",
-                                     listen=f"tcp/127.0.0.1:{floor_port}")
+                                     listen=f"tcp/127.0.0.1:{floor_port}", mode=floor_mode)
                 _wait_listening(floor_port)
             cpu0 = _cpu_s(rec.pid)
             gens = [subprocess.Popen([sys.executable, "-m", "anycontact.recording.loadgen", "--robot", robot,
@@ -283,7 +307,8 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
             "gaps_by_stream": {k.split("/", 2)[-1]: v["missing"] for k, v in report["streams"].items()},
             "recorder_cpu_s": cpu, "recorder_cpu_pct_of_core": 100.0 * cpu / wall,
             "recorder_steady_cpu_pct_of_core": report.get("steady_cpu_pct_of_core"),
-            "floor_cpu_pct_of_core": floor_fig.get("cpu_pct_of_core"),
+            "floor_cpu_pct_of_core": floor_fig.get("cpu_pct_of_core"), "floor_mode": floor_fig.get("mode"),
+            "receive_batch_high_water": report.get("receive_batch_high_water"),
             "floor_control_missing": floor_fig.get("control_missing"),
             "lost_by_recorder": lost_by_recorder(floor_fig["seen"], recorded) if "seen" in floor_fig else None,
             "recorder_own_cpu_pct_of_core": (100.0 * cpu / wall - floor_fig["cpu_pct_of_core"])
@@ -470,18 +495,24 @@ def main(argv: list[str]) -> int:
     p.add_argument("--out", default=str(BENCH_DIR / "recorder.json"), help="JSON output (default: %(default)s)")
     p.add_argument("--floor-subscriber", metavar="ROBOT", help=argparse.SUPPRESS)
     p.add_argument("--floor-out", help=argparse.SUPPRESS)
+    p.add_argument("--floor-mode", choices=("drain", "callback"), default="drain",
+                   help="how the floor subscriber receives: drain (default, as the recorder: a channel emptied "
+                        "every 10 ms) or callback (a Python callback per sample)")
+    p.add_argument("--receive-pause", type=float, default=None,
+                   help="the recorder's --receive-pause (s between drains; 0 = wake per sample; default its own)")
     p.add_argument("--connect", action="append", default=[], help=argparse.SUPPRESS)
     p.add_argument("--listen", action="append", default=[], help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.floor_subscriber:
-        return floor_subscriber(a.floor_subscriber, a.connect, a.listen, a.seconds, a.floor_out)
+        return floor_subscriber(a.floor_subscriber, a.connect, a.listen, a.seconds, a.floor_out, a.floor_mode)
     figures: dict[str, object] = {"host_before": host_context(), "depth_frame": encoding_costs(a.depth_from)}
     if a.crash:
         figures["crash"] = crash_run(a.crash)
     elif a.profile:
         figures["profile_run"] = profile_run(a.profile, a.seconds, not a.no_floor)
     else:
-        figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor)
+        figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor, a.floor_mode,
+                                           a.receive_pause)
     figures["host_after"] = host_context()
     print(json.dumps(figures, indent=1))
     write_report(a.out, figures)

@@ -32,6 +32,9 @@ class RecorderConfig(ConfigStruct):
     #: samples Zenoh may hold for the recorder before its receive thread takes them (~20 s of the
     #: sim profile's traffic); only when it is full does Zenoh's receiving wait
     receive_queue: Annotated[int, msgspec.Meta(ge=100, le=1_000_000)] = 20000
+    #: [s] the receive thread's pause between two drains of that channel (0: wake for every sample);
+    #: arrival stamps (the log times) are at most this late
+    receive_pause_s: Annotated[float, msgspec.Meta(ge=0.0, le=0.05)] = 0.01
 
 # (no check(params, ...): validating needs nothing of the robot, and loading the robot's parameters
 # would cost a restarted recorder a second before it subscribes)

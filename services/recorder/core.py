@@ -72,6 +72,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._last_ns = 0
         self.queue_high_water_bytes = 0
+        self.batch_high_water = 0  # most samples taken from Zenoh's channel in one go (on_samples)
         self.received = 0
         self.written = 0
         self.malformed = 0
@@ -110,6 +111,31 @@ class Recorder:
             if queued > self.queue_high_water_bytes:
                 self.queue_high_water_bytes = queued
             self._queue.put((key, payload, t_ns))
+
+    def on_samples(self, batch: list[tuple[str, bytes]], recv_ns: int | None = None) -> None:
+        """Enqueue a batch of ``(key, payload)`` taken from Zenoh's channel in one go, all stamped
+        ``recv_ns`` (default: now): one lock and one clock read for the batch. The stamp is when the
+        batch was taken, so it lags the true arrival by at most the receive thread's pause."""
+        with self._lock:
+            t_ns = time.monotonic_ns() if recv_ns is None else recv_ns
+            if t_ns < self._last_ns:
+                t_ns = self._last_ns
+            self._last_ns = t_ns
+            self.received += len(batch)
+            if len(batch) > self.batch_high_water:
+                self.batch_high_water = len(batch)
+            put, limit = self._queue.put, self.max_queue_bytes
+            queued = self._enqueued_bytes - self._dequeued_bytes
+            for key, payload in batch:
+                size = len(payload)
+                if queued + size > limit:
+                    self.dropped_overflow += 1
+                    continue
+                queued += size
+                self._enqueued_bytes += size
+                put((key, payload, t_ns))
+            if queued > self.queue_high_water_bytes:
+                self.queue_high_water_bytes = queued
 
     # --- lifecycle ---------------------------------------------------------------------------
     def attach(self, writer: McapLogWriter, table: StreamTable, derivers: list[Any] | None = None) -> None:
@@ -170,6 +196,7 @@ class Recorder:
             "write_errors": self.write_errors,
             "queue_bytes": self._enqueued_bytes - self._dequeued_bytes,
             "queue_high_water_bytes": self.queue_high_water_bytes,
+            "receive_batch_high_water": self.batch_high_water,
             "bytes_written": w.bytes_written if w is not None else 0,
             "chunks_written": w.chunks_written if w is not None else 0,
             "streams": self.gaps.report(),

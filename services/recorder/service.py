@@ -36,6 +36,7 @@ from anycontact.common.recording.mcap_log import COMPRESSIONS, McapLogWriter, is
 from anycontact.common.zenoh_session import ZenohSession, ZenohSettings
 from anycontact.services.recorder.config import STREAMS
 from anycontact.services.recorder.core import Recorder
+from anycontact.services.recorder.receive import RECEIVE_PAUSE_S
 
 # The module imports only what receiving needs (no numpy, Pinocchio, encoders): a restarted recorder
 # subscribes first and loads the encoders while the first messages already queue up.
@@ -149,6 +150,7 @@ class RecorderService:
         points_stride: int = 8,
         robot_params: str = "lwr4",
         receive_queue: int = 20000,
+        receive_pause_s: float = RECEIVE_PAUSE_S,
     ) -> None:
         self.zs = zs
         self.robot = robot
@@ -177,6 +179,7 @@ class RecorderService:
         self._deriver_thread: threading.Thread | None = None
         self._receiver: threading.Thread | None = None
         self.receive_queue = receive_queue
+        self.receive_pause_s = receive_pause_s  # [s] between two drains of Zenoh's channel; 0: per sample
 
     def open(self) -> None:
         """Create the file (metadata, URDF attachment) and the encoders; idempotent."""
@@ -250,7 +253,7 @@ class RecorderService:
         samples): its receive threads never wait for Python's GIL, so a busy or starved writer thread
         can never stall them and make the publishers drop the recorder's copy of DROP streams (with a
         Python callback it could: the callback needs the GIL). A receive thread moves the samples into
-        the recorder's queue, stamping their arrival there."""
+        the recorder's queue in batches, stamping their arrival there (:mod:`.receive`)."""
         self._cpu0, self._wall0 = time.process_time(), time.monotonic()
         self.malloc_note = keep_freed_memory()
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
@@ -273,11 +276,25 @@ class RecorderService:
         self.repair_earlier_segments()
 
     def _receive(self, sub: Any) -> None:
-        """Zenoh channel -> recorder queue, until the subscriber is undeclared (the iteration ends)."""
-        on_sample, recorder = self.recorder.on_sample, self.recorder
-        for sample in sub:
+        """Zenoh channel -> recorder queue in batches every ``receive_pause_s``
+        (:func:`~anycontact.services.recorder.receive.drain_until_closed`), until the subscriber is
+        undeclared and what the channel still held is taken."""
+        from anycontact.services.recorder.receive import drain_until_closed
+
+        recorder = self.recorder
+
+        def on_batch(batch: list[tuple[str, bytes]]) -> None:
             try:
-                on_sample(str(sample.key_expr), sample.payload.to_bytes())
+                recorder.on_samples(batch)
+            except Exception:
+                recorder.malformed += len(batch)
+
+        if self.receive_pause_s > 0:
+            drain_until_closed(sub.handler, on_batch, self.receive_pause_s)
+            return
+        for sample in sub:  # one wake-up per sample (receive_pause_s = 0)
+            try:
+                recorder.on_sample(str(sample.key_expr), sample.payload.to_bytes())
             except Exception:
                 recorder.malformed += 1
 
@@ -393,7 +410,7 @@ def run(ctx: Any) -> int:
                 streams=cfg.streams, publish_status=False, run_info={"profile": self.ctx.profile.name},
                 derived=cfg.derived, scene_hz=cfg.scene_hz, tf_hz=cfg.tf_hz, points_hz=cfg.points_hz,
                 points_stride=cfg.points_stride, robot_params=self.ctx.profile.robot_params,
-                receive_queue=cfg.receive_queue,
+                receive_queue=cfg.receive_queue, receive_pause_s=cfg.receive_pause_s,
             )
             log.info(self.svc.prioritise_receiving(cfg.receive_rt_priority))
             self.svc.start()
@@ -440,6 +457,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="record only the streams, none of the viewing channels (transforms, scene, calibration ...)")
     p.add_argument("--receive-rt-priority", type=int, default=10,
                    help="SCHED_FIFO priority of the Zenoh receive threads when permitted (default 10; 0 = none)")
+    p.add_argument("--receive-pause", type=float, default=RECEIVE_PAUSE_S,
+                   help="seconds between two drains of Zenoh's channel (default: %(default)s; 0 = wake per sample)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--report-json", help="also write the final report as JSON here")
     a = p.parse_args(argv)
@@ -451,6 +470,7 @@ def main(argv: list[str] | None = None) -> int:
         svc = RecorderService(
             zs, a.robot, path, compression=a.compression, flush_interval_s=a.flush_interval,
             streams=a.streams.split(",") if a.streams else None, scene_hz=a.scene_hz, derived=not a.no_derived,
+            receive_pause_s=a.receive_pause,
         )
         print(svc.prioritise_receiving(a.receive_rt_priority), file=sys.stderr, flush=True)
         report = svc.run_until(zs.stop, a.duration)

@@ -1,0 +1,51 @@
+"""Taking samples out of a Zenoh ``FifoChannel`` in batches, on one Python thread.
+
+Iterating a channel (``for sample in sub``) wakes the thread for every sample: ~1 060 times/s in the
+sim profile, each a futex wake-up, a GIL hand-over and a context switch, which cost more CPU than
+taking the payload. Here the thread sleeps ``pause_s`` and then empties the channel with
+``try_recv`` in one go; Zenoh's own threads keep filling the channel meanwhile (Rust side, no GIL),
+so the pause costs no message as long as the channel holds ``pause_s`` of the worst burst (the
+recorder's holds ~20 s of the sim profile's traffic; a full channel makes Zenoh's receiving wait,
+it never drops). What a pause does cost: a sample's arrival stamp is taken when its batch is taken,
+up to ``pause_s`` late.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+#: [s] the receive thread's pause between two drains: 100 wake-ups/s instead of one per sample,
+#: and arrival stamps at most this late
+RECEIVE_PAUSE_S = 0.01
+
+
+def drain_until_closed(handler: Any, on_batch: Callable[[list[tuple[str, bytes]]], None],
+                       pause_s: float = RECEIVE_PAUSE_S, max_batch: int = 4096) -> int:
+    """Empty ``handler`` (a subscriber's ``FifoChannel`` handler) every ``pause_s`` into
+    ``on_batch([(key, payload), ...])`` until the subscriber is undeclared and its channel empty
+    (what it still held is delivered first). A drain that reaches ``max_batch`` samples hands them
+    over and goes on without pausing. Returns the number of samples delivered."""
+    import zenoh
+
+    try_recv, closed, total = handler.try_recv, zenoh.ZError, 0
+    while True:
+        batch: list[tuple[str, bytes]] = []
+        append = batch.append
+        ended = False
+        try:
+            while len(batch) < max_batch:
+                sample = try_recv()
+                if sample is None:
+                    break
+                append((str(sample.key_expr), sample.payload.to_bytes()))
+        except closed:  # "channel is empty and closed": the subscriber was undeclared
+            ended = True
+        if batch:
+            total += len(batch)
+            on_batch(batch)
+        if ended:
+            return total
+        if len(batch) < max_batch:
+            time.sleep(pause_s)
