@@ -170,7 +170,7 @@ def floor_subscriber(robot: str, connect: list[str], listen: list[str], seconds:
             seen.setdefault(key.split("/", 2)[-1], []).append(seq)
             first.set()
 
-    def on_batch(batch: list[tuple[str, bytes]]) -> None:
+    def on_batch(batch: list[tuple[str, bytes]], since_ns: int, until_ns: int) -> None:
         for key, payload in batch:
             take(key, payload)
 

@@ -65,7 +65,13 @@ ZSTD_SMALL_LEVEL = 1
 #: 16UC1 RawImage were measured too and lose anyway (row delta 87 kB, previous-frame delta
 #: 105 kB, byte planes 86 kB). At 30 frames/s the 5 % over level 1 is what keeps a 40 s demo
 #: below 100 MB (~91 MB of depth + ~6 MB of the other streams).
-ZSTD_DEPTH_PARAMS = {"window_log": 19, "hash_log": 15, "chain_log": 16, "search_log": 1, "min_match": 5,
+#: Re-measured on 36 recorded frames each of the lwr4 and the iiwa7 sim (5 alternating runs, medians,
+#: chunks of 6 frames): matches >= 4 bytes instead of 5 give 76.9 / 76.3 kB per frame instead of
+#: 77.3 / 76.6 kB at the same CPU (2.28 / 1.97 ms against 2.46 / 2.01 ms, within the noise). The
+#: stronger strategies that would bring a 40 s demo below 100 MB (<= ~72 kB per frame) cost more
+#: than a core can spare at 30 frames/s: greedy 74.4 kB in 4.2 ms, lazy 74.4 kB in 5.3 ms, level 5
+#: 73.7 kB in 5.5 ms, btopt 68.2 kB in 36 ms, level 19 57.0 kB in 150 ms per frame.
+ZSTD_DEPTH_PARAMS = {"window_log": 19, "hash_log": 15, "chain_log": 16, "search_log": 1, "min_match": 4,
                      "target_length": 0}
 
 # opcodes

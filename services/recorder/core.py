@@ -112,28 +112,33 @@ class Recorder:
                 self.queue_high_water_bytes = queued
             self._queue.put((key, payload, t_ns))
 
-    def on_samples(self, batch: list[tuple[str, bytes]], recv_ns: int | None = None) -> None:
-        """Enqueue a batch of ``(key, payload)`` taken from Zenoh's channel in one go, all stamped
-        ``recv_ns`` (default: now): one lock and one clock read for the batch. The stamp is when the
-        batch was taken, so it lags the true arrival by at most the receive thread's pause."""
+    def on_samples(self, batch: list[tuple[str, bytes]], since_ns: int | None = None,
+                   until_ns: int | None = None) -> None:
+        """Enqueue a batch of ``(key, payload)`` taken from Zenoh's channel in one go, in arrival
+        order, under one lock. Each arrived after ``since_ns`` and by ``until_ns`` (default: now):
+        their stamps are spread evenly over that window, the last at ``until_ns`` (without
+        ``since_ns``: all at ``until_ns``), so a stamp errs by at most the window and never goes back."""
+        n = len(batch)
         with self._lock:
-            t_ns = time.monotonic_ns() if recv_ns is None else recv_ns
-            if t_ns < self._last_ns:
-                t_ns = self._last_ns
-            self._last_ns = t_ns
+            t_end = time.monotonic_ns() if until_ns is None else until_ns
+            t0 = self._last_ns if since_ns is None or since_ns < self._last_ns else since_ns
+            if t_end < t0:
+                t_end = t0
+            step = (t_end - t0) / n if since_ns is not None and n else 0.0
+            self._last_ns = t_end
             self.received += len(batch)
             if len(batch) > self.batch_high_water:
                 self.batch_high_water = len(batch)
             put, limit = self._queue.put, self.max_queue_bytes
             queued = self._enqueued_bytes - self._dequeued_bytes
-            for key, payload in batch:
+            for i, (key, payload) in enumerate(batch, 1):
                 size = len(payload)
                 if queued + size > limit:
                     self.dropped_overflow += 1
                     continue
                 queued += size
                 self._enqueued_bytes += size
-                put((key, payload, t_ns))
+                put((key, payload, t_end - int((n - i) * step)))
             if queued > self.queue_high_water_bytes:
                 self.queue_high_water_bytes = queued
 

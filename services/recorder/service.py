@@ -283,9 +283,9 @@ class RecorderService:
 
         recorder = self.recorder
 
-        def on_batch(batch: list[tuple[str, bytes]]) -> None:
+        def on_batch(batch: list[tuple[str, bytes]], since_ns: int, until_ns: int) -> None:
             try:
-                recorder.on_samples(batch)
+                recorder.on_samples(batch, since_ns, until_ns)
             except Exception:
                 recorder.malformed += len(batch)
 
