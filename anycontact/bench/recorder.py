@@ -9,8 +9,10 @@
    ground truth, control 200 Hz estimate/command, camera 30 Hz depth/contacts) over real Zenoh on
    loopback for ``--seconds``: messages, gaps per stream, the recorder's CPU share of one core
    (process CPU time / wall time, from /proc), bytes, MB per 40 s, the publishers' worst ``put``.
-   The floor, measured in the same run: a bare Zenoh subscriber process on the same keys whose
-   callback only takes the payload (what any Python recorder pays before doing anything); it also
+   The floor, measured in the same run: a bare Zenoh subscriber process on the same keys that
+   only takes key and payload, received the way the recorder receives (a channel emptied every
+   10 ms; ``--floor-mode callback``: a Python callback per sample), what any Python recorder pays
+   before doing anything (``--receive-pause 0``: the recorder wakes per sample, for A/B); it also
    counts the control messages it missed (the publishers' own drops, which no recorder can have).
    ``--qos fabric`` (default) uses the live per-stream QoS (control streams DROP: a gap may be the
    publisher's drop under CPU load); ``--qos block`` makes every loss the recorder's.
