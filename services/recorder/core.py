@@ -72,6 +72,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._last_ns = 0
         self.queue_high_water_bytes = 0
+        self.batch_high_water = 0  # most samples taken from Zenoh's channel in one go (on_samples)
         self.received = 0
         self.written = 0
         self.malformed = 0
@@ -110,6 +111,36 @@ class Recorder:
             if queued > self.queue_high_water_bytes:
                 self.queue_high_water_bytes = queued
             self._queue.put((key, payload, t_ns))
+
+    def on_samples(self, batch: list[tuple[str, bytes]], since_ns: int | None = None,
+                   until_ns: int | None = None) -> None:
+        """Enqueue a batch of ``(key, payload)`` taken from Zenoh's channel in one go, in arrival
+        order, under one lock. Each arrived after ``since_ns`` and by ``until_ns`` (default: now):
+        their stamps are spread evenly over that window, the last at ``until_ns`` (without
+        ``since_ns``: all at ``until_ns``), so a stamp errs by at most the window and never goes back."""
+        n = len(batch)
+        with self._lock:
+            t_end = time.monotonic_ns() if until_ns is None else until_ns
+            t0 = self._last_ns if since_ns is None or since_ns < self._last_ns else since_ns
+            if t_end < t0:
+                t_end = t0
+            step = (t_end - t0) / n if since_ns is not None and n else 0.0
+            self._last_ns = t_end
+            self.received += len(batch)
+            if len(batch) > self.batch_high_water:
+                self.batch_high_water = len(batch)
+            put, limit = self._queue.put, self.max_queue_bytes
+            queued = self._enqueued_bytes - self._dequeued_bytes
+            for i, (key, payload) in enumerate(batch, 1):
+                size = len(payload)
+                if queued + size > limit:
+                    self.dropped_overflow += 1
+                    continue
+                queued += size
+                self._enqueued_bytes += size
+                put((key, payload, t_end - int((n - i) * step)))
+            if queued > self.queue_high_water_bytes:
+                self.queue_high_water_bytes = queued
 
     # --- lifecycle ---------------------------------------------------------------------------
     def attach(self, writer: McapLogWriter, table: StreamTable, derivers: list[Any] | None = None) -> None:
@@ -170,6 +201,7 @@ class Recorder:
             "write_errors": self.write_errors,
             "queue_bytes": self._enqueued_bytes - self._dequeued_bytes,
             "queue_high_water_bytes": self.queue_high_water_bytes,
+            "receive_batch_high_water": self.batch_high_water,
             "bytes_written": w.bytes_written if w is not None else 0,
             "chunks_written": w.chunks_written if w is not None else 0,
             "streams": self.gaps.report(),
