@@ -7,13 +7,11 @@ function says so in its return value instead of raising; the caller logs it once
 
 from __future__ import annotations
 
-import collections
 import gc
 import os
 import struct
 import threading
-import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 
 
 def pin_cpus(cpus: Iterable[int] | None) -> str:
@@ -195,134 +193,3 @@ def apply_thread_realtime(cpu: int | None, priority: int | None) -> dict[str, ob
         except (OSError, ValueError, AttributeError) as exc:
             errors.append(f"SCHED_FIFO {priority}: {exc}")
     return status
-
-
-# --------------------------------------------------------------------------- pre-warming a hop
-
-def check_wait(wait: str, prewarm_us: float, spin_us: float) -> None:
-    """A service's ``wait`` / ``prewarm_us`` / ``spin_us`` keys (see :class:`HotWorker`): ValueError
-    when the two times are set without ``wait = "hot"`` (they would silently do nothing)."""
-    if wait != "hot" and (prewarm_us or spin_us):
-        raise ValueError(f'prewarm_us ({prewarm_us:g}) and spin_us ({spin_us:g}) need wait = "hot" (wait is {wait!r})')
-
-
-class HotWorker:
-    """Runs a hop's step in its own thread that is awake and warm when the periodic input comes.
-
-    Why: on the shared 2-core VM a step that follows a few milliseconds of sleep costs several times
-    its back-to-back figure (the estimator's service path 30 -> 120-230 µs p50, ``anycontact bench
-    estimator --idle-ms 4.5``): caches and branch predictors hold other work by then. A dry step
-    on shadow objects just before, then a spin until the input, halves it in that bench
-    (``--prewarm-us 450``: 86-120 µs p50). Inside the full profile it did not help (see the
-    README's timing section): the other processes of the chain run between the dry run and the
-    input. Hence an option (``wait = "hot"``), not the default.
-
-    The subscriber's callback only :meth:`submit` s the decoded input (with its receive stamp);
-    this thread handles every input in order. Between inputs it waits the way the profile chose:
-
-    1. sleep (event wait: an input that comes earlier is handled at once) until ``lead_us``
-       before the next input is due (the last input's arrival + one period);
-    2. ``dry()``: the step on shadow objects (see :class:`Prewarmer`), so code and data are warm;
-    3. spin (``os.sched_yield`` between polls: the GIL is free for the callback) until the input
-       comes or ``spin_us`` past the due time;
-    4. still nothing: block until the input comes (a late input is still handled, one thread
-       wake-up later, exactly like the callback path) -- the spin is bounded, never a busy core.
-
-    The dry run is ``dry()``: the hop's step on *shadow* objects (never the real ones, so a dry run
-    changes no output), fed the last real input. It runs in this thread, so an input that arrives
-    during it waits at most its length (``overlaps`` counts those); the lead must cover it. ``handle`` and ``dry``
-    exceptions are counted (``errors``), never stop the thread. CPU: about ``lead_us + spin_us``
-    per period (spinning at the process's priority) plus one dry step."""
-
-    def __init__(self, handle: Callable[[object, int], None], period_s: float, lead_us: float, spin_us: float,
-                 dry: Callable[[], None] | None = None, name: str = "hot-worker") -> None:
-        if lead_us < 0 or spin_us < 0 or (lead_us + spin_us) * 1e-6 >= period_s:
-            raise ValueError(f"{name}: lead {lead_us} µs + spin {spin_us} µs must be >= 0 and below the period "
-                             f"{period_s * 1e6:g} µs")
-        self._handle = handle
-        self._dry = dry
-        self._period_ns = round(period_s * 1e9)
-        self._lead_ns = round(lead_us * 1e3)
-        self._spin_ns = round(spin_us * 1e3)
-        self._items: collections.deque[tuple[object, int]] = collections.deque()
-        self._ready = threading.Event()
-        self._stop = threading.Event()
-        self._last = 0
-        self.handled = 0
-        self.in_spin = 0  # inputs taken while spinning (the thread was awake and warm)
-        self.overlaps = 0  # inputs that came during a dry run
-        self.blocked = 0  # inputs that came after the spin window (taken from a blocking wait)
-        self.dry_runs = 0
-        self.errors = 0
-        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
-
-    def start(self) -> HotWorker:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._ready.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=1.0)
-
-    def submit(self, item: object, t_recv_ns: int) -> None:
-        """From the subscriber's callback: hand over one input received at ``t_recv_ns``."""
-        self._items.append((item, t_recv_ns))
-        self._ready.set()
-
-    def counters(self) -> dict[str, int]:
-        return {"hot_handled": self.handled, "hot_in_spin": self.in_spin, "hot_overlaps": self.overlaps,
-                "hot_blocked": self.blocked, "hot_dry_runs": self.dry_runs, "hot_errors": self.errors}
-
-    def _drain(self) -> None:
-        items = self._items
-        while items:
-            item, t = items.popleft()
-            self._last = t
-            try:
-                self._handle(item, t)
-            except Exception:
-                self.errors += 1
-            self.handled += 1
-
-    def _loop(self) -> None:
-        set_timer_slack(1000)
-        ready, items, stop = self._ready, self._items, self._stop
-        while not stop.is_set():
-            if items:
-                self._drain()
-                continue
-            ready.clear()  # every submit from here on sets it again
-            if items:
-                continue
-            if not self._last:
-                ready.wait(1.0)
-                continue
-            due = self._last + self._period_ns
-            # 1. sleep until lead before the due time (an earlier input ends it)
-            wake = due - self._lead_ns - time.monotonic_ns()
-            if wake > 0 and ready.wait(wake / 1e9):
-                continue
-            # 2. the dry run
-            if self._dry is not None and not items:
-                try:
-                    self._dry()
-                    self.dry_runs += 1
-                except Exception:
-                    self.errors += 1
-                if items:
-                    self.overlaps += 1
-                    continue
-            # 3. bounded spin
-            end = due + self._spin_ns
-            while not items and time.monotonic_ns() < end and not stop.is_set():
-                os.sched_yield()
-            if items:
-                self.in_spin += 1
-                continue
-            # 4. block until it comes
-            while not items and not stop.is_set():
-                ready.wait(1.0)
-            if items:
-                self.blocked += 1

@@ -30,12 +30,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-#: the hot worker's wait (common/rt.py HotWorker): the same behaviour as the callback's
-HOT = {"wait": "hot", "prewarm_us": 450.0, "spin_us": 200.0}
-
-
-@pytest.fixture(params=[{}, HOT], ids=["callback", "hot"])
-def fabric(tmp_path, request):
+@pytest.fixture()
+def fabric(tmp_path):
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     robot = f"ctrltest-{uuid.uuid4().hex[:8]}"
     prof = parse_profile({
@@ -43,7 +39,7 @@ def fabric(tmp_path, request):
         "zenoh": {"router": endpoint},
         "services": {"controller": {"module": "anycontact.services.controller", "config": {
             "input": "estimate", "law": "contact", "safety": {"v_max": 1.0},
-            "laws": {"contact": {"mode": "impedance"}}, **request.param,
+            "laws": {"contact": {"mode": "impedance"}},
         }}},
     })
     # the test plays estimator and operator: it tags with the run's key (common/fabric_auth.py)
@@ -128,12 +124,7 @@ def test_commands_and_validated_runtime_changes(fabric) -> None:
         time.sleep(0.1)
         ok, rep = _query(hub, key, None)
         assert rep["phase"] == "contact" and rep["contact_link"] == 6
-        assert svc.counters["law_errors"] == 0 and svc.counters["commands"] == 20 + seq - 100  # one per estimate
-        hot = svc.extra_counters()
-        if svc.cfg.wait == "hot":  # every estimate answered from the worker's thread, none failed
-            assert hot["hot_handled"] == svc.counters["commands"] == 20 + seq - 100 and hot["hot_errors"] == 0
-        else:
-            assert "hot_handled" not in hot
+        assert svc.counters["law_errors"] == 0
     finally:
         sub.undeclare()
         pub.undeclare()

@@ -64,17 +64,13 @@ def _wait_alive(zs: ZenohSession, key: str, proc: subprocess.Popen, timeout_s: f
     raise AssertionError("estimator never became alive")
 
 
-#: the hot worker's wait (common/rt.py HotWorker): the same behaviour as the callback's
-HOT = {"wait": "hot", "prewarm_us": 450.0, "spin_us": 200.0}
-
-
-@pytest.fixture(params=[{}, HOT], ids=["callback", "hot"])
-def fabric(tmp_path: Path, request):
+@pytest.fixture()
+def fabric(tmp_path: Path):
     """A router on a free loopback port, the estimator process, and a peer session for the test."""
     robot = f"est-{uuid.uuid4().hex[:8]}"
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     topics = Topics(robot)
-    path = _profile(tmp_path, robot, endpoint, {"max_point_age_s": 0.1, **request.param})
+    path = _profile(tmp_path, robot, endpoint, {"max_point_age_s": 0.1})
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     with ZenohSession(router_settings(endpoint), handle_signals=False):
         proc = subprocess.Popen(
@@ -97,7 +93,7 @@ def fabric(tmp_path: Path, request):
                     proc.wait()
 
 
-def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotParams, request) -> None:
+def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotParams) -> None:
     zs, topics, proc = fabric
     estimates: queue.Queue = queue.Queue()
     statuses: list[m.ServiceStatus] = []
@@ -182,10 +178,6 @@ def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotPa
     assert counters["decode_errors"] >= 1 and counters["estimates"] == n_cycles + 3
     assert counters["resets"] == 1 and counters["out_of_order"] == 1
     assert counters["callback_errors"] == 0 and counters["link_inconsistent"] == 0
-    assert ("hot_handled" in counters) == (request.node.callspec.id == "hot")
-    if "hot_handled" in counters:  # wait = "hot": every state went through the worker, none failed
-        assert counters["hot_handled"] == counters["states"] and counters["hot_errors"] == 0
-        assert counters["hot_dry_runs"] >= 1
     sub_status.undeclare()
     assert proc.poll() is None
     proc.send_signal(signal.SIGTERM)

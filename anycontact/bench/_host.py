@@ -28,26 +28,6 @@ IDLE_HELP = ("sleep this long [ms] before each timed cycle, as a service waits f
              "services see inside the full profile (e.g. 4.5 at a 5 ms period)")
 
 
-PREWARM_HELP = ("with --idle-ms: run the service's pre-warm (a dry step on shadow objects, its config key "
-                "prewarm_us) this long [us] before each timed cycle, as the service does (default 0: off)")
-
-
-def idle(idle_s: float, prewarm_us: float = 0.0, dry: Any = None) -> None:
-    """The compute benches' wait before a timed cycle: sleep ``idle_s``; with ``prewarm_us`` > 0
-    call ``dry()`` that long before its end (then sleep the rest), as :class:`~anycontact.common.rt.Prewarmer`."""
-    if not idle_s:
-        return
-    if prewarm_us <= 0 or dry is None:
-        time.sleep(idle_s)
-        return
-    end = time.perf_counter_ns() + round(idle_s * 1e9)
-    time.sleep(max(0.0, idle_s - prewarm_us * 1e-6))
-    dry()
-    rest = end - time.perf_counter_ns()
-    if rest > 0:
-        time.sleep(rest / 1e9)
-
-
 def per_call_us(fn: Any, calls: int, batch: int = 1000) -> dict[str, float]:
     """µs per call of ``fn()`` over ``calls`` calls timed in batches of ``batch``: the mean, the
     median batch and the worst batch (what a short stall does to one batch shows in the worst)."""

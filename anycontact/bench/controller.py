@@ -73,13 +73,9 @@ def _time_mode(params, cfg: ControllerConfig, rec, repeats: int, period_s: float
 
 
 def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_s: float,
-                       idle_s: float = 0.0, prewarm_us: float = 0.0) -> np.ndarray:
-    from anycontact.bench._host import idle
+                       idle_s: float = 0.0) -> np.ndarray:
     from anycontact.common import messages as m
     from anycontact.common.pipeline import input_from_estimate_message
-    from anycontact.services.controller.service import ShadowStep
-
-    shadow = ShadowStep(_stage(params, cfg, period_s), "controller")
 
     stage = _stage(params, cfg, period_s)
     inp = ControlInput(n=params.n)
@@ -97,7 +93,8 @@ def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_
     k = 0
     for _ in range(repeats):
         for raw in payloads:
-            idle(idle_s, prewarm_us, shadow.run)
+            if idle_s:
+                time.sleep(idle_s)
             t0 = time.perf_counter_ns()
             e = dec.decode(raw)
             input_from_estimate_message(e, inp)
@@ -106,7 +103,6 @@ def _time_service_path(params, cfg: ControllerConfig, rec, repeats: int, period_
                                      producer="controller", law="contact"))
             out[k] = time.perf_counter_ns() - t0
             k += 1
-            shadow.message = e
     return out
 
 
@@ -117,10 +113,9 @@ def main(argv: list[str]) -> int:
     add_rt_priority(ap, 70)
     add_period(ap)
     add_robot(ap)
-    from anycontact.bench._host import IDLE_HELP, PREWARM_HELP, describe, line
+    from anycontact.bench._host import IDLE_HELP, describe, line
 
     ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
-    ap.add_argument("--prewarm-us", type=float, default=0.0, help=PREWARM_HELP)
     a = ap.parse_args(argv)
     from anycontact.common import rt
     from anycontact.common.pipeline import warm_up
@@ -141,7 +136,7 @@ def main(argv: list[str]) -> int:
     timers = {f"stage {name}": (lambda cfg=cfg: _time_mode(params, cfg, rec, a.repeats, a.period, a.idle_ms / 1e3))
               for name, cfg in CONFIGS.items()}
     timers.update({f"service {name}": (lambda cfg=cfg: _time_service_path(params, cfg, rec, a.repeats, a.period,
-                                                                  a.idle_ms / 1e3, a.prewarm_us))
+                                                                  a.idle_ms / 1e3))
                    for name, cfg in CONFIGS.items()})
     for name, timer in timers.items():
         us = timer()[20:] / 1e3
@@ -153,7 +148,7 @@ def main(argv: list[str]) -> int:
     met = all(r["p50_us"] <= 50.0 and r["p99_us"] <= 100.0 for r in services)
     print(f"every service path vs target p50 <= 50 / p99 <= 100 us: {'met' if met else 'NOT met'}")
     doc = {"benchmark": "controller", "robot": a.robot, "unit": "microseconds per robot cycle", "period_s": a.period,
-           "idle_ms": a.idle_ms, "prewarm_us": a.prewarm_us, "scheduler": sched, "host": host, "modes": results,
+           "idle_ms": a.idle_ms, "scheduler": sched, "host": host, "modes": results,
            "target": {"target_p50_us": 50.0, "target_p99_us": 100.0, "met": met}}
     out = write_report(a.out, doc)
     print(f"wrote {out}")

@@ -34,7 +34,7 @@ import msgspec
 import numpy as np
 
 from anycontact.bench import add_period, add_robot, add_rt_priority, write_report
-from anycontact.bench._host import IDLE_HELP, PREWARM_HELP, describe, line
+from anycontact.bench._host import IDLE_HELP, describe, line
 from anycontact.common import messages as m
 from anycontact.common.cli_help import parser as cli_parser
 from anycontact.common.estimation.estimator import ContactEstimator, ContactPoint
@@ -76,15 +76,10 @@ def record(cycles: int, period_s: float, robot: str = "lwr4") -> list[tuple]:
 
 
 def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4",
-        idle_s: float = 0.0, prewarm_us: float = 0.0) -> tuple[np.ndarray, int]:
+        idle_s: float = 0.0) -> tuple[np.ndarray, int]:
     """Time each cycle of ``rows``; ``idle_s`` > 0: sleep that long before each (as a service waits
-    for its next state), so the figure includes what an idle gap costs the caches; ``prewarm_us``
-    > 0: the service's pre-warm (:class:`~anycontact.services.estimator.service.ShadowStep` on the
-    previous state) that long before each cycle."""
+    for its next state), so the figure includes what an idle gap costs the caches."""
     import time
-
-    from anycontact.bench._host import idle
-    from anycontact.services.estimator.service import ShadowStep
 
     params = load_robot_params(robot)
     est = ContactEstimator(params, period_s=period_s)
@@ -93,14 +88,13 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
     q, qd, tau = np.zeros(params.n), np.zeros(params.n), np.zeros(params.n)
     times = np.zeros(len(rows))
     detected = 0
-    shadow = ShadowStep(ContactEstimator(params, period_s=period_s))
     gc.collect()
     gc.freeze()  # as the service after its setup (common.rt.quiet_gc)
     for i, (t, stamp, q_i, qd_i, tau_i, points, payload) in enumerate(rows):
         if points is not None:
             est.set_contact_points(points)
-            shadow.estimator.set_contact_points(points)
-        idle(idle_s, prewarm_us, shadow.run)
+        if idle_s:
+            time.sleep(idle_s)
         if service_path:
             t0 = time.perf_counter_ns()
             st = dec.decode(payload)
@@ -115,8 +109,6 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
             out = est.step(t, stamp, q_i, qd_i, tau_i)
         times[i] = time.perf_counter_ns() - t0
         detected += bool(out.detected)
-        if service_path:
-            shadow.state = st
     gc.unfreeze()
     return times, detected
 
@@ -134,7 +126,6 @@ def main(argv: list[str]) -> int:
                     help="with --accuracy: the case generator's seeds (default 1 2; fresh seeds = fresh cases)")
     add_robot(ap)
     ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
-    ap.add_argument("--prewarm-us", type=float, default=0.0, help=PREWARM_HELP)
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")
@@ -153,7 +144,7 @@ def main(argv: list[str]) -> int:
     rows = record(args.cycles, args.period, args.robot)
     results = {}
     for name, service in (("step", False), ("service_path", True)):
-        times, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3, args.prewarm_us)
+        times, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3)
         stats = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(times[5:]).items()}  # µs
         stats["detected_cycles"] = detected
         results[name] = stats
@@ -164,7 +155,7 @@ def main(argv: list[str]) -> int:
                "met": bool(sp["p50"] <= 50.0 and sp["p99"] <= 100.0)}
     print(f"service path vs target p50 <= 50 / p99 <= 100 us: {'met' if verdict['met'] else 'NOT met'}")
     report = {"benchmark": "estimator", "robot": args.robot, "unit": "microseconds per robot cycle",
-              "cycles": args.cycles, "idle_ms": args.idle_ms, "prewarm_us": args.prewarm_us,
+              "cycles": args.cycles, "idle_ms": args.idle_ms,
               "period_s": args.period, "scheduler": sched, "host": host, "results": results, "target": verdict}
     write_report(args.out, report)
     print(f"bench estimator: wrote {args.out}")

@@ -25,8 +25,7 @@ cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses
 p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
 The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
 also report each service's share of one core over the measured seconds (``cpu_percent``, from the
-processes' CPU time in /proc) and the estimator's / controller's wait counters (``wait_counters``:
-``hot_*`` with ``wait = "hot"``, see :class:`anycontact.common.rt.HotWorker`). JSON goes to
+processes' CPU time in /proc). JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
@@ -321,16 +320,6 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         zs = ZenohSession(peer_settings(router), handle_signals=False)
         zs.open()
         zs.subscriber(Topics(robot).timing, on_timing)
-        status: dict[str, dict[str, int]] = {}
-        dec_status = m.Decoder(m.ServiceStatus)
-
-        def on_status(sample: Any) -> None:
-            st = dec_status.decode_sample(sample)
-            if st is not None and st.name in ("estimator", "controller", "robot"):
-                status[st.name] = dict(st.counters)
-
-        for name in CHAIN:
-            zs.subscriber(Topics(robot).status(name), on_status)
         last: list[m.CycleTiming] = []
         zs.subscriber(Topics(robot).timing, lambda s: last.append(dec.decode_sample(s)) if len(last) < 10**6 else None)
         end = time.monotonic() + 120
@@ -350,10 +339,7 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         time.sleep(seconds)
         recording.clear()
         cpu = cpu_percent(ticks0, cpu_ticks(proc.pid), time.monotonic() - t0)
-        time.sleep(1.1)  # one more status period: the counters of the measured run
-        waits = {n: {k: v for k, v in c.items() if k.startswith(("hot_", "prewarm_"))} for n, c in status.items()}
-        return {**analyse(list(items), period_s), "cpu_percent": cpu, "wait_counters": {k: v for k, v in waits.items()
-                                                                                         if v}}
+        return {**analyse(list(items), period_s), "cpu_percent": cpu}
     finally:
         if zs is not None:
             zs.close()
@@ -483,8 +469,6 @@ def main(argv: list[str]) -> int:
                 print("    compute p50/p99 us: " + "  ".join(
                     f"{h} {hops[h]['p50']:.0f}/{hops[h]['p99']:.0f}"
                     for h in ("robot.publish", "estimator", "controller", "robot.send") if h in hops), flush=True)
-                for name, c in r.get("wait_counters", {}).items():
-                    print(f"    {name} wait: " + "  ".join(f"{k} {v}" for k, v in c.items()), flush=True)
                 if r.get("cpu_percent"):
                     print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
                           flush=True)

@@ -11,21 +11,17 @@
 - ``[safety]``: the safety layer every law's torque passes
   (:class:`~anycontact.common.control.safety.SafetyConfig`);
 - ``model_rotor_inertia``: add the torque loop's apparent rotor inertia to M (default true, see
-  :func:`anycontact.common.control.stage.apparent_rotor_inertia`);
-- ``wait``, ``prewarm_us``, ``spin_us``: how the service waits for its input, exactly as the
-  estimator's keys (:mod:`anycontact.services.estimator.config`); the dry step is the control step
-  on a shadow stage with a second law from the same table.
+  :func:`anycontact.common.control.stage.apparent_rotor_inertia`).
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 import msgspec
 
 from anycontact.common.config import ConfigError, ConfigStruct
 from anycontact.common.control.gains import SafetyConfig
-from anycontact.common.rt import check_wait
 
 
 class ControllerServiceConfig(ConfigStruct):
@@ -34,12 +30,6 @@ class ControllerServiceConfig(ConfigStruct):
     laws: dict[str, dict[str, Any]] = msgspec.field(default_factory=dict)
     safety: SafetyConfig = msgspec.field(default_factory=SafetyConfig)
     model_rotor_inertia: bool = True
-    prewarm_us: Annotated[float, msgspec.Meta(ge=0.0, lt=1e5)] = 0.0
-    wait: Literal["callback", "hot"] = "callback"
-    spin_us: Annotated[float, msgspec.Meta(ge=0.0, lt=1e5)] = 0.0
-
-    def __post_init__(self) -> None:
-        check_wait(self.wait, self.prewarm_us, self.spin_us)
 
     def law_table(self) -> dict[str, Any]:
         return dict(self.laws.get(self.law, {}))

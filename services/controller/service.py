@@ -27,7 +27,6 @@ import time
 from typing import Any
 
 from anycontact.common import messages as m
-from anycontact.common import rt
 from anycontact.common.control.gains import GainError
 from anycontact.common.control.law import ControlInput, Law, make_law
 from anycontact.common.control.stage import ControlStage
@@ -42,7 +41,6 @@ class ControllerService(Service):
         self.params = ctx.robot_params()
         cfg: ControllerServiceConfig = ctx.typed_config(self.params)
         self.cfg = cfg
-        from_profile = law is None
         if law is None:
             where = ctx.profile.where(self.name, f"config.laws.{cfg.law}")
             law = make_law(cfg.law, cfg.law_table(), self.params, ctx.period_s, where)
@@ -53,12 +51,6 @@ class ControllerService(Service):
         self.inp = ControlInput(n=self.params.n)
         self.counters.update({"commands": 0, "law_errors": 0, "config_queries": 0, "config_refused": 0})
         self._queryable: Any = None
-        self._hot: rt.HotWorker | None = None
-        self._shadow: ShadowStep | None = None
-        if cfg.wait == "hot" and cfg.prewarm_us > 0 and from_profile:  # shadow law: a second one, same table
-            shadow_law = make_law(cfg.law, cfg.law_table(), self.params, ctx.period_s, where)
-            self._shadow = ShadowStep(ControlStage(self.params, shadow_law, ctx.period_s, cfg.safety,
-                                                    model_rotor_inertia=cfg.model_rotor_inertia), self.name)
 
     def setup(self) -> None:
         self.pub = self.publisher(self.topics.command(self.name))
@@ -70,14 +62,8 @@ class ControllerService(Service):
         assert self.zs is not None
         # size-checked, and a change request must carry the run key's tag (Service.queryable)
         self._queryable = self.queryable(self.topics.config(self.name), self.on_query)
-        dry = self._shadow.run if self._shadow is not None else None
-        if self.cfg.wait == "hot":
-            self._hot = rt.HotWorker(self._handle, self.ctx.period_s, self.cfg.prewarm_us, self.cfg.spin_us, dry,
-                                     f"hot-{self.name}").start()
 
     def teardown(self) -> None:
-        if self._hot is not None:
-            self._hot.stop()
         if self._queryable is not None:
             with contextlib.suppress(Exception):
                 self._queryable.undeclare()
@@ -86,8 +72,6 @@ class ControllerService(Service):
     def extra_counters(self) -> dict[str, int]:
         out = {f"safety_{k}": int(v) for k, v in self.stage.safety.counters.items()}
         out.update({f"ctrl_{k}": int(v) for k, v in getattr(self.law, "counters", {}).items()})
-        if self._hot is not None:
-            out.update(self._hot.counters())
         return out
 
     def on_query(self, query: Any) -> None:
@@ -117,27 +101,14 @@ class ControllerService(Service):
                 query.reply_err(json.dumps({"ok": False, "error": str(exc)}).encode())
 
     def on_state(self, st: m.RobotStateView) -> None:
-        self._receive(st)
+        st.stamps.ctrl_recv = time.monotonic_ns()
+        input_from_state_message(st, self.inp)
+        self._answer(st.seq, st.epoch, st.stamps)
 
     def on_estimate(self, est: m.ContactEstimateView) -> None:
-        self._receive(est)
-
-    def _receive(self, msg: m.RobotStateView | m.ContactEstimateView) -> None:
-        msg.stamps.ctrl_recv = t = time.monotonic_ns()
-        if self._hot is not None:  # the hot worker's thread answers it (wait = "hot")
-            self._hot.submit(msg, t)
-            return
-        self._handle(msg, t)
-
-    def _handle(self, msg: m.RobotStateView | m.ContactEstimateView, t_recv: int) -> None:
-        if isinstance(msg, m.RobotStateView):
-            input_from_state_message(msg, self.inp)
-            self._answer(msg.seq, msg.epoch, msg.stamps)
-        else:
-            input_from_estimate_message(msg, self.inp)
-            self._answer(msg.state.seq, msg.state.epoch, msg.stamps)
-        if self._shadow is not None:
-            self._shadow.message = msg
+        est.stamps.ctrl_recv = time.monotonic_ns()
+        input_from_estimate_message(est, self.inp)
+        self._answer(est.state.seq, est.state.epoch, est.stamps)
 
     def _answer(self, seq: int, epoch: int, stamps: m.Stamps) -> None:
         try:
@@ -150,38 +121,6 @@ class ControllerService(Service):
                               producer=self.name, law=self.law.name)
         self.pub.put(m.encode(cmd))
         self.counters["commands"] += 1
-
-
-class ShadowStep:
-    """The controller's cycle on shadow objects (a :class:`ControlStage` with a second law built
-    from the same profile table, its own input), fed the last message the service answered: what
-    :class:`~anycontact.common.rt.HotWorker` runs just before the next one is due, so the real step
-    finds the code and its data warm. Nothing it computes is published. A run-time mode or gain
-    change is not mirrored: the shadow keeps warming the profile's mode."""
-
-    def __init__(self, stage: ControlStage, producer: str) -> None:
-        self.stage = stage
-        self.producer = producer
-        self.inp = ControlInput(n=stage.params.n)
-        self.message: m.ContactEstimateView | m.RobotStateView | None = None
-        self._seen = -1
-
-    def run(self) -> None:
-        msg = self.message
-        if msg is None:
-            return
-        if isinstance(msg, m.RobotStateView):
-            seq, epoch = msg.seq, msg.epoch
-            input_from_state_message(msg, self.inp)
-        else:
-            seq, epoch = msg.state.seq, msg.state.epoch
-            input_from_estimate_message(msg, self.inp)
-        if seq == self._seen:
-            return
-        self._seen = seq
-        tau = self.stage.step(self.inp)
-        m.encode(m.TorqueCommand(seq=seq, epoch=epoch, stamps=msg.stamps, tau=tau.tolist(), mode=m.MODE_TORQUE,
-                                 producer=self.producer, law=self.stage.law.name))
 
 
 def run(ctx: ServiceContext) -> int:

@@ -46,7 +46,6 @@ import msgspec
 import numpy as np
 
 from anycontact.common import messages as m
-from anycontact.common import rt
 from anycontact.common.estimation.estimator import N_MAX_CONTACTS, ContactEstimator, ContactPoint, PointStatus
 from anycontact.common.estimation.wire import EstimateWriter
 from anycontact.common.pipeline import warm_up
@@ -131,12 +130,6 @@ class EstimatorService(Service):
         self._last_time = -np.inf
         self._epoch = 0  # the newest robot session (RobotState.epoch) seen
         self._older_run = 0  # consecutive states of one older epoch (and none of the current one)
-        self._prewarm_us = cfg.prewarm_us
-        self._wait, self._spin_us = cfg.wait, cfg.spin_us
-        self._hot: rt.HotWorker | None = None
-        self._shadow: ShadowStep | None = None
-        if cfg.wait == "hot" and cfg.prewarm_us > 0:
-            self._shadow = ShadowStep(ContactEstimator(self.params, cfg.algorithm(), period_s=ctx.period_s))
         self.counters.update(
             {"states": 0, "estimates": 0, "resets": 0, "point_missing": 0, "point_stale": 0,
              "point_invalid": 0, "contact_msgs": 0, "commanded_missing": 0, "out_of_order": 0,
@@ -150,20 +143,9 @@ class EstimatorService(Service):
             self.subscribe(self.topics.command(self.producer), m.TorqueCommand, self.on_command)
         # the view decodes only what the estimator reads of the state (same wire format, half the cost)
         self.subscribe(self.topics.state, m.RobotStateView, self.on_state)
-        dry = self._shadow.run if self._shadow is not None else None
-        if self._wait == "hot":
-            self._hot = rt.HotWorker(self._handle, self.ctx.period_s, self._prewarm_us, self._spin_us, dry,
-                                     f"hot-{self.name}").start()
-
-    def teardown(self) -> None:
-        if self._hot is not None:
-            self._hot.stop()
 
     def extra_counters(self) -> dict[str, int]:
-        out = {"residual_gaps": self.estimator.residual.gaps, "detections": self.estimator.detector.onsets}
-        if self._hot is not None:
-            out.update(self._hot.counters())
-        return out
+        return {"residual_gaps": self.estimator.residual.gaps, "detections": self.estimator.detector.onsets}
 
     # ------------------------------------------------------------------ inputs
     def on_contacts(self, loc: m.ContactLocation) -> None:
@@ -174,8 +156,6 @@ class EstimatorService(Service):
             ContactPoint(int(c.link), np.asarray(c.point_link, dtype=float), stamp) for c in loc.contacts if c.link > 0
         ]
         self.estimator.set_contact_points(points[:N_MAX_CONTACTS])
-        if self._shadow is not None:
-            self._shadow.estimator.set_contact_points(points[:N_MAX_CONTACTS])
 
     def on_command(self, cmd: m.TorqueCommand) -> None:
         if cmd.seq > self._cmd_seq:
@@ -184,16 +164,8 @@ class EstimatorService(Service):
 
     def on_state(self, st: m.RobotStateView) -> None:
         t_recv = time.monotonic_ns()
-        if self._hot is not None:  # the hot worker's thread runs the cycle (wait = "hot")
-            self._hot.submit(st, t_recv)
-            return
-        self._handle(st, t_recv)
-
-    def _handle(self, st: m.RobotStateView, t_recv: int) -> None:
         with self._lock:
             self._cycle(st, t_recv)
-        if self._shadow is not None:
-            self._shadow.state = st
 
     # ------------------------------------------------------------------ the cycle
     def _admit(self, st: m.RobotStateView) -> bool:
@@ -281,35 +253,6 @@ class EstimatorService(Service):
             if payload is not None:
                 return payload
         return m.encode(estimate_message(st, self.estimator.out, st.stamps, self._observable))
-
-
-class ShadowStep:
-    """The estimator's cycle on shadow objects (its own :class:`ContactEstimator`, writer and
-    arrays), fed the last state the service acted on: what :class:`~anycontact.common.rt.HotWorker`
-    runs just before the next state is due, so the real step finds the code and its data warm.
-    Touches nothing of the service's own estimator; a state it has seen already is skipped."""
-
-    def __init__(self, estimator: ContactEstimator) -> None:
-        n = estimator.params.n
-        self.estimator = estimator
-        self.writer = EstimateWriter(estimator)
-        self.q, self.qd, self.tau = np.zeros(n), np.zeros(n), np.zeros(n)
-        self.state: m.RobotStateView | None = None
-        self._seen = (-1, -np.inf)
-
-    def run(self) -> None:
-        st = self.state
-        if st is None or (st.seq, st.krc_time) == self._seen:
-            return
-        if st.krc_time <= self._seen[1]:
-            self.estimator.reset()
-        self._seen = (st.seq, st.krc_time)
-        self.q[:] = st.q
-        self.qd[:] = st.qd
-        self.tau[:] = st.tau_J
-        self.estimator.step(float(st.krc_time), int(st.stamps.meas_recv), self.q, self.qd, self.tau)
-        self.writer.stamps[:] = msgspec.structs.astuple(st.stamps)
-        self.writer.encode(st, self.q, self.qd)
 
 
 def run(ctx: ServiceContext) -> int:
