@@ -23,7 +23,9 @@ Configurations, each at every ``--periods`` value (default 5 ms and 1 ms):
 For each it reports, over the commanding cycles measured after the robot is in torque mode:
 cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses, and exact p50 /
 p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
-The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. JSON goes to
+The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
+also report each service's share of one core over the measured seconds (``cpu_percent``, from the
+processes' CPU time in /proc). JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
@@ -332,10 +334,12 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
             raise RuntimeError("robot never reached torque command mode")
         last.clear()
         time.sleep(1.0)
+        ticks0, t0 = cpu_ticks(proc.pid), time.monotonic()
         recording.set()
         time.sleep(seconds)
         recording.clear()
-        return analyse(list(items), period_s)
+        cpu = cpu_percent(ticks0, cpu_ticks(proc.pid), time.monotonic() - t0)
+        return {**analyse(list(items), period_s), "cpu_percent": cpu}
     finally:
         if zs is not None:
             zs.close()
@@ -347,6 +351,48 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(5)
         log.close()
+
+
+# --------------------------------------------------------------------------- CPU per service
+
+def _descendants(root: int) -> list[int]:
+    """Every live process below ``root`` (from /proc: pid -> ppid)."""
+    parent: dict[int, int] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                parent[int(d)] = int(Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    out, todo = [], [root]
+    while todo:
+        p = todo.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        todo += kids
+    return out
+
+
+def cpu_ticks(root: int) -> dict[str, int]:
+    """CPU time (user + system, clock ticks) of the launcher ``root`` and each service below it,
+    by service name (``run_service <name>``; the launcher and its hub as ``launcher``)."""
+    out: dict[str, int] = {}
+    for pid in [root, *_descendants(root)]:
+        try:
+            args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        name = "launcher"
+        if b"anycontact.services.run_service" in args:
+            i = args.index(b"anycontact.services.run_service")
+            name = args[i + 1].decode() if i + 1 < len(args) else "service"
+        out[name] = out.get(name, 0) + int(fields[11]) + int(fields[12])
+    return out
+
+
+def cpu_percent(before: dict[str, int], after: dict[str, int], seconds: float) -> dict[str, float]:
+    """Per service: % of one core between two :func:`cpu_ticks` samples ``seconds`` apart."""
+    hz = os.sysconf("SC_CLK_TCK")
+    return {k: round(100.0 * (after[k] - before.get(k, 0)) / hz / seconds, 1) for k in sorted(after)}
 
 
 # --------------------------------------------------------------------------- report
@@ -419,6 +465,13 @@ def main(argv: list[str]) -> int:
                 if bare and cfg != "bare":
                     r["x_bare_p50"] = r["hops_us"]["end_to_end"]["p50"] / bare["p50"]
                 print(_line(key, r, bare.get("p50") if cfg != "bare" else None), flush=True)
+                hops = r["hops_us"]
+                print("    compute p50/p99 us: " + "  ".join(
+                    f"{h} {hops[h]['p50']:.0f}/{hops[h]['p99']:.0f}"
+                    for h in ("robot.publish", "estimator", "controller", "robot.send") if h in hops), flush=True)
+                if r.get("cpu_percent"):
+                    print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
+                          flush=True)
     for period in periods:
         for suffix in ("", "-light"):
             mono = results["runs"].get(f"monolithic{suffix}@{period * 1e3:g}ms", {})
