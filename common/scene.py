@@ -29,20 +29,20 @@ Quat = tuple[float, float, float, float]  # (x, y, z, w), Foxglove's order
 
 
 def quat_x_to(direction: np.ndarray) -> Quat:
-    """Unit quaternion (x, y, z, w) rotating the +x axis onto ``direction`` (Foxglove arrows point +x)."""
-    d = np.asarray(direction, dtype=float)
-    n = np.linalg.norm(d)
+    """Unit quaternion (x, y, z, w) rotating the +x axis onto ``direction`` (Foxglove arrows point +x).
+
+    Half-angle form with x = (1, 0, 0): the axis x × d = (0, −d_z, d_y) and w = 1 + x·d = 1 + d_x for
+    the unit d, then normalised; plain float arithmetic (it runs for every force arrow a recorder or
+    viewer writes: numpy's small-array calls cost ~100x more here)."""
+    dx, dy, dz = (float(v) for v in direction)
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
     if n < 1e-12:
         return 0.0, 0.0, 0.0, 1.0
-    d = d / n
-    x = np.array([1.0, 0.0, 0.0])
-    axis = np.cross(x, d)
-    q = np.array([axis[0], axis[1], axis[2], 1.0 + float(np.dot(x, d))])  # half-angle form, unnormalised
-    norm = np.linalg.norm(q)
+    qy, qz, qw = -dz / n, dy / n, 1.0 + dx / n
+    norm = math.sqrt(qy * qy + qz * qz + qw * qw)
     if norm < 1e-12:  # exactly opposite: 180° about z
         return 0.0, 0.0, 1.0, 0.0
-    q /= norm
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return 0.0, qy / norm, qz / norm, qw / norm
 
 
 def quat_axis_angle(axis: np.ndarray, angle: float) -> Quat:
