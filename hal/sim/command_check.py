@@ -27,14 +27,19 @@ import math
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
+from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import CmdFlags, Command, Strategy
+from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy, float_offsets
 
 _JNTPOS, _JNTTRQ = int(CmdFlags.JNTPOS), int(CmdFlags.JNTTRQ)
 _JNTSTIFF, _JNTDAMP = int(CmdFlags.JNTSTIFF), int(CmdFlags.JNTDAMP)
 _CARTPOS, _TCPFT = int(CmdFlags.CARTPOS), int(CmdFlags.TCPFT)
 _CARTSTIFF, _CARTDAMP = int(CmdFlags.CARTSTIFF), int(CmdFlags.CARTDAMP)
 _POSITION, _CARTESIAN = int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)
+_CMD_OFF = float_offsets(CMD_FLOAT_FIELDS)
+#: where the joint fields start in a Command's wire-order float block (Command.floats)
+_POS, _TRQ, _STIFF, _DAMP = (_CMD_OFF[k] for k in ("jnt_pos", "add_jnt_trq", "jnt_stiffness", "jnt_damping"))
 #: largest |RᵀR − I| element of an acceptable commanded rotation (float32 on the wire gives ~1e-7)
 FRAME_TOLERANCE = 1e-4
 
@@ -67,6 +72,17 @@ def joint_command_in_range(position, flags, jnt_pos, add_jnt_trq, jnt_stiffness,
     return True
 
 
+@nb.njit(cache=True)
+def joint_command_in_range_at(tab, position, flags):
+    """:func:`joint_command_in_range` with its arrays read from the address table ``tab``: [command
+    float block (Command.floats), q_target, lo, hi, step_max] (:meth:`CommandCheck.bind`)."""
+    cmd = at.f64_1d(tab, 0)
+    n = at.f64_1d(tab, 1).shape[0]
+    return joint_command_in_range(position, flags, cmd[_POS:_POS + n], cmd[_TRQ:_TRQ + n], cmd[_STIFF:_STIFF + n],
+                                  cmd[_DAMP:_DAMP + n], at.f64_1d(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
+                                  at.f64_1d(tab, 4))  # fmt: skip
+
+
 class CommandCheck:
     """Latches the flags at friStart and checks each command of the period (module docstring)."""
 
@@ -88,6 +104,19 @@ class CommandCheck:
             [self.q_max, self.tau_max, np.full(n, self.stiffness_max), np.full(n, self.damping_max)]
         )
         self.latched: int | None = None
+        self._table: AddressTable | None = None  # joint_command_in_range_at's (bind)
+        self._bound: tuple[np.ndarray, np.ndarray] | None = None  # (command floats, q_target) of the table
+        z = np.zeros(n)
+        joint_command_in_range_at(AddressTable([Command().floats, z, self._lo, self._hi, self.step_max], "fffff").table,
+                                  True, 0)  # load the compiled check now, not in the first command-mode period
+
+    def bind(self, cmd_floats: np.ndarray, q_target: np.ndarray) -> None:
+        """Build :func:`joint_command_in_range_at`'s address table for commands whose float block is
+        ``cmd_floats`` (the emulator's own last command, copied into in place) checked against
+        ``q_target``: :meth:`check` with exactly these arrays then makes one array argument per
+        period; any other command takes the 10-argument call (the same check)."""
+        self._table = AddressTable([cmd_floats, q_target, self._lo, self._hi, self.step_max], "fffff")
+        self._bound = (cmd_floats, q_target)
 
     def start(self) -> None:
         """friStart: the next command's flags are latched."""
@@ -110,6 +139,9 @@ class CommandCheck:
     # -- joint strategies -------------------------------------------------------------------------
     def _joint_in_range(self, cmd: Command, flags: int, strategy: int, q_target: np.ndarray) -> bool:
         """Fast path: every field the KRC reads within its bounds in one compiled pass (NaN fails)."""
+        bound = self._bound
+        if bound is not None and cmd.floats is bound[0] and q_target is bound[1]:
+            return joint_command_in_range_at(self._table.table, strategy == _POSITION, flags)
         return joint_command_in_range(strategy == _POSITION, flags, cmd.jnt_pos, cmd.add_jnt_trq, cmd.jnt_stiffness,
                                       cmd.jnt_damping, q_target, self._lo, self._hi, self.step_max)  # fmt: skip
 

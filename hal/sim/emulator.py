@@ -197,6 +197,9 @@ class LwrEmulator:
         self.setpoints.reset(q0)
         self._last_cmd = Command()
         self._last_cmd.jnt_pos[:] = q0
+        # the per-period command kernels read the last command through address tables (one array argument)
+        self.setpoints.bind(self._last_cmd.floats, self._m_diag)
+        self.checker.bind(self._last_cmd.floats, self.setpoints.q_target)
         self.link.reset()
         self.program.reset()
         self.counters = {"misses": 0, "late": 0, "bad_commands": 0, "quality_fallbacks": 0, "limit_stops": 0}

@@ -24,6 +24,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
+from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams
 from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy, float_offsets
 from anycontact.hal.sim import cartesian as cz
@@ -74,6 +76,22 @@ def joint_command_targets(cmd, flags, position, q_target, cmd_jnt_pos, offset, q
         q_target[i] = q_next[i]
 
 
+#: the arrays :func:`joint_command_targets_at` reads from its address table, in table order
+#: (:meth:`KrcSetpoints.bind`): all float64, never rebound by their owners
+TARGET_ARRAYS = ("cmd", "q_target", "cmd_jnt_pos", "offset", "q_next", "k_cmd", "d_cmd", "tau_cmd", "k_pos", "d_pos",
+                 "jt", "m_diag")  # fmt: skip
+
+
+@nb.njit(cache=True)
+def joint_command_targets_at(tab, flags, position, period_s):
+    """:func:`joint_command_targets` with its 12 arrays read from the address table ``tab``
+    (:data:`TARGET_ARRAYS`): one array argument to type per period instead of 12."""
+    joint_command_targets(at.f64_1d(tab, 0), flags, position, at.f64_1d(tab, 1), at.f64_1d(tab, 2),
+                          at.f64_1d(tab, 3), at.f64_1d(tab, 4), at.f64_1d(tab, 5), at.f64_1d(tab, 6),
+                          at.f64_1d(tab, 7), at.f64_1d(tab, 8), at.f64_1d(tab, 9), at.f64_2d(tab, 10),
+                          at.f64_1d(tab, 11), period_s)  # fmt: skip
+
+
 class KrcSetpoints:
     """The KRC's commanded positions and the period targets (module docstring)."""
 
@@ -102,11 +120,27 @@ class KrcSetpoints:
         self._M, self._Lam = np.zeros((n, n)), np.zeros((6, 6))
         self._scratch = np.zeros((n + 6, n + 6))
         self._d_phys6 = np.zeros(6)
+        self._table: AddressTable | None = None  # joint_command_targets_at's (bind)
+        self._bound: tuple[np.ndarray, np.ndarray] | None = None  # (command floats, m_diag) of the table
         # load the compiled joint targets now (numba's cache: 0.1-0.3 s here), not in the first
         # command-mode period of a real-time run, where it costs a burst of missed periods
         z = np.zeros(n)
         joint_command_targets(Command().floats, 0, False, z.copy(), z, z.copy(), z.copy(), z.copy(), z.copy(),
                               z.copy(), z, z, np.zeros((6, n)), z, self.period)  # fmt: skip
+        scratch = AddressTable([Command().floats] + [z.copy() for _ in range(9)] + [np.zeros((6, n)), z.copy()],
+                               "f" * 12)  # fmt: skip
+        joint_command_targets_at(scratch.table, 0, False, self.period)
+
+    def bind(self, cmd_floats: np.ndarray, m_diag: np.ndarray) -> None:
+        """Build :func:`joint_command_targets_at`'s address table for commands whose float block is
+        ``cmd_floats`` (the emulator's own last command, copied into in place) and the mass-matrix
+        diagonal ``m_diag``: :meth:`from_command` with exactly these arrays then makes one array
+        argument per period; any other command takes the 12-argument call (same arithmetic)."""
+        ctrl = self.controller
+        arrays = (cmd_floats, self.q_target, self.cmd_jnt_pos, self.offset, self._q_next, self.k_cmd, self.d_cmd,
+                  self.tau_cmd, self.k_pos, self.d_pos, ctrl.joint_targets, m_diag)  # fmt: skip
+        self._table = AddressTable(arrays, "f" * len(TARGET_ARRAYS))
+        self._bound = (cmd_floats, m_diag)
 
     def reset(self, q0: np.ndarray) -> None:
         cfg = self.config
@@ -161,9 +195,13 @@ class KrcSetpoints:
             self._cartesian(cmd, flags, m_diag, q_msr)
             return
         ctrl = self.controller
-        joint_command_targets(cmd.floats, flags, strategy == _POSITION, self.q_target, self.cmd_jnt_pos, self.offset,
-                              self._q_next, self.k_cmd, self.d_cmd, self.tau_cmd, self.k_pos, self.d_pos,
-                              ctrl.joint_targets, m_diag, self.period)  # fmt: skip
+        bound = self._bound
+        if bound is not None and cmd.floats is bound[0] and m_diag is bound[1]:
+            joint_command_targets_at(self._table.table, flags, strategy == _POSITION, self.period)
+        else:
+            joint_command_targets(cmd.floats, flags, strategy == _POSITION, self.q_target, self.cmd_jnt_pos,
+                                  self.offset, self._q_next, self.k_cmd, self.d_cmd, self.tau_cmd, self.k_pos,
+                                  self.d_pos, ctrl.joint_targets, m_diag, self.period)  # fmt: skip
         ctrl.joint_targets_written(self.n_ticks)
 
     def _cartesian(self, cmd: Command, flags: int, m_diag: np.ndarray, q_msr: np.ndarray) -> None:
