@@ -66,6 +66,8 @@ import mujoco
 import numba as nb
 import numpy as np
 
+from anycontact.common import array_table as at
+from anycontact.common.array_table import AddressTable
 from anycontact.common.compat import tomllib
 from anycontact.common.paths import named_file
 from anycontact.common.robot_params import RobotParams
@@ -482,6 +484,20 @@ def place_hand(h0, h1, h2, d, placed, mocap_pos, hand_i, forearm_i, hand_pos, fo
     return PLACED_NEW_DIRECTION if new_dir else PLACED_MOVED
 
 
+#: the arrays :func:`place_touching_at` reads from its address table, in table order
+#: (the contact point is an argument: the integrator rebinds it to rows of its contact buffer)
+TOUCHING_ARRAYS = ("xmat", "normal_hand", "d", "last_hand", "placed", "mocap_pos", "hand_pos", "forearm_pos")
+
+
+@nb.njit(cache=True)
+def place_touching_at(tab, point, body, hand_i, forearm_i):
+    """:func:`place_touching_hand` with 8 of its arrays read from the address table ``tab``
+    (:data:`TOUCHING_ARRAYS`, one per active contact): two array arguments per period instead of 9."""
+    return place_touching_hand(at.f64_2d(tab, 0), body, at.f64_1d(tab, 1), point, at.f64_1d(tab, 2),
+                               at.f64_1d(tab, 3), at.f64_1d(tab, 4), at.f64_2d(tab, 5), hand_i, forearm_i,
+                               at.f64_1d(tab, 6), at.f64_1d(tab, 7))  # fmt: skip
+
+
 @nb.njit(cache=True)
 def place_touching_hand(xmat, body, normal_hand, point, d, last_hand, placed, mocap_pos, hand_i, forearm_i, hand_pos,
                         forearm_pos):  # fmt: skip
@@ -516,6 +532,10 @@ class ActiveContact:
         self.normal_hand = tuple(float(x) * HAND_RADIUS for x in normal_link)  # hand radius along the normal
         self.direction = tuple(float(x) for x in spec.direction)
         self.normal_hand_array = np.array(self.normal_hand)  # the same for the compiled placement
+        #: place_touching_at's address table once the hand was placed on this contact (VirtualHuman.update)
+        self.visual_table: np.ndarray | None = None
+        self.visual_arrays: AddressTable | None = None  # the AddressTable behind it (keeps its arrays alive)
+        self.body = -1  # the link's MuJoCo body id (set with visual_table)
 
 
 class VirtualHuman:
@@ -560,6 +580,8 @@ class VirtualHuman:
         place_touching_hand(self._xmat, 0, z3, z3, self._parked_dir, np.zeros(3), scratch, np.zeros((1, 3)), -1, -1,
                             np.zeros(3), np.zeros(3))  # fmt: skip
         place_hand(0.0, 0.0, 0.0, self._parked_dir, scratch, np.zeros((1, 3)), -1, -1, np.zeros(3), np.zeros(3))
+        place_touching_at(AddressTable((self._xmat, z3, self._parked_dir, np.zeros(3), scratch, np.zeros((1, 3)),
+                                        np.zeros(3), np.zeros(3)), "f" * len(TOUCHING_ARRAYS)).table, z3, 0, -1, -1)
 
     @staticmethod
     def _mocap_id(m: mujoco.MjModel, name: str) -> int:
@@ -634,12 +656,20 @@ class VirtualHuman:
             pl, nl = self.contact_geometry(spec)
             self.active.append(ActiveContact(spec, pl, nl, self._world(spec.link, pl, np.zeros(3))))
             self._next += 1
-        for a in self.active:
+        active = self.active
+        for a in active:
             if not t <= a.until:  # one retires: the list is rebuilt only then
-                self.active = [a for a in self.active if t <= a.until]
+                active = self.active = [a for a in active if t <= a.until]
                 break
         if self.visual:
-            self._place_visuals(t)
+            tab = active[0].visual_table if active else None
+            if tab is None:
+                self._place_visuals(t)
+            else:  # the hand stays on the contact it was placed on last period: one compiled call
+                a = active[0]
+                moved = place_touching_at(tab, a.point_world, a.body, self._hand_mocap, self._forearm_mocap)
+                if moved == PLACED_NEW_DIRECTION:
+                    self._orient(a.spec.direction)
 
     def _place_visuals(self, t: float) -> None:
         if self.active:
@@ -686,6 +716,13 @@ class VirtualHuman:
                                     self._forearm_mocap, self.hand_pos, self.forearm_pos)  # fmt: skip
         if moved == PLACED_NEW_DIRECTION:
             self._orient(d)
+        # from the next period on update() places this hand through one address table (every array
+        # in it is updated in place only; the contact and its table are dropped when it retires or at reset)
+        a.body = int(self.arm.link_body_ids[a.link - 1])
+        a.visual_arrays = AddressTable((self._xmat, a.normal_hand_array, d, self._last_visual_hand,
+                                        self._placed, self._mocap_pos, self.hand_pos, self.forearm_pos),
+                                       "f" * len(TOUCHING_ARRAYS))  # fmt: skip
+        a.visual_table = a.visual_arrays.table
 
     def _set_mocap(self, hand: np.ndarray, d: np.ndarray) -> None:
         """Place the hand centre at ``hand`` and the forearm behind it along −``d`` (skipped when nothing moved)."""
