@@ -28,6 +28,11 @@ import numpy as np
 from anycontact.hal import krl_channel as kc
 from anycontact.hal.interface import FriQuality, FriState, Strategy
 
+#: the phases and the states :meth:`KrlProgram.tick` compares with every period, looked up once
+#: (an enum member's attribute lookup costs ~1 us right after a real-time sleep)
+_IDLE, _COMMAND, _STARTING = kc.KrlPhase.IDLE, kc.KrlPhase.COMMAND, kc.KrlPhase.STARTING
+_CMD = FriState.CMD
+_REQ_COUNTER = kc.REQ_COUNTER
 SUPPORTED_STRATEGIES = (int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE), int(Strategy.JOINT_IMPEDANCE))
 
 
@@ -83,14 +88,15 @@ class KrlProgram:
 
     def tick(self, fri: FriInterface, req: np.ndarray | None) -> None:
         """One period: ``req`` is the answered command's ``krl.int`` (None when it was missing)."""
-        if self.phase == kc.KrlPhase.IDLE:
+        phase = self.phase
+        if phase == _IDLE:
             return
-        if self.phase == kc.KrlPhase.COMMAND and fri.fri_state != FriState.CMD:
+        if phase == _COMMAND and fri.fri_state != _CMD:
             self.error = kc.KrlError.FELL_BACK
             self.phase = kc.KrlPhase.MONITOR
-        if req is not None and int(req[kc.REQ_COUNTER]) != self.ack_counter:
+        if req is not None and int(req[_REQ_COUNTER]) != self.ack_counter:
             self._new_request(fri, int(req[kc.REQ_MODE]), int(req[kc.REQ_STRATEGY]), int(req[kc.REQ_COUNTER]))
-        if self.phase == kc.KrlPhase.STARTING:
+        if self.phase == _STARTING:
             self._wait_for_quality(fri)
 
     def _new_request(self, fri: FriInterface, mode: int, strategy: int, counter: int) -> None:
