@@ -132,16 +132,17 @@ class CommandCheck:
             return f"cmdFlags changed in command mode ({self.latched:#x} -> {flags:#x})"
         if strategy == _CARTESIAN:
             return self._cartesian(cmd, flags, cart_target)
-        if self._joint_in_range(cmd, flags, strategy, q_target):
+        bound = self._bound  # the emulator's own command: the address-table call, inline (one Python call less)
+        if bound is not None and cmd.floats is bound[0] and q_target is bound[1]:
+            if joint_command_in_range_at(self._table.table, strategy == _POSITION, flags):
+                return ""
+        elif self._joint_in_range(cmd, flags, strategy, q_target):
             return ""
         return self._joint_fault(cmd, flags, strategy, q_target)
 
     # -- joint strategies -------------------------------------------------------------------------
     def _joint_in_range(self, cmd: Command, flags: int, strategy: int, q_target: np.ndarray) -> bool:
         """Fast path: every field the KRC reads within its bounds in one compiled pass (NaN fails)."""
-        bound = self._bound
-        if bound is not None and cmd.floats is bound[0] and q_target is bound[1]:
-            return joint_command_in_range_at(self._table.table, strategy == _POSITION, flags)
         return joint_command_in_range(strategy == _POSITION, flags, cmd.jnt_pos, cmd.add_jnt_trq, cmd.jnt_stiffness,
                                       cmd.jnt_damping, q_target, self._lo, self._hi, self.step_max)  # fmt: skip
 
