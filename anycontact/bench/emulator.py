@@ -33,10 +33,12 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   argument warm on these VMs (a 40-array call 18.7 µs against 2.2 µs for one; 39 against 18 µs
   after a sleep), so the per-period kernels take their scratch arrays as one buffer
   (``hal/sim/scratch.py``) and their other never-rebound arrays through one address table
-  (``common/array_table.py``: the integrator's call 61.6 -> 51.0 µs, the measurement's 37.1 -> 20.6 µs
-  after a sleep, measured on alternate periods of one run), and a kernel with many array arguments
-  can cost more than the Python it replaces (a compiled FRI statistics with 13 was slower after a
-  sleep than the Python one).
+  (``common/array_table.py``: the integrator's call 61.6 -> 51.0 µs, the measurement's 37.1 -> 20.6 µs,
+  the command's targets 20.1 -> 13.8 µs, its check 21.2 -> 15.8 µs, the virtual human's update with
+  the hand on a contact 23.8 -> 18.1 µs after a sleep, measured on alternate periods of one run;
+  enum members the KRL program compares with every period looked up once: 13.1 -> 9.8 µs), and a
+  kernel with many array arguments can cost more than the Python it replaces (a compiled FRI
+  statistics with 13 was slower after a sleep than the Python one).
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
