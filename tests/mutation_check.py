@@ -131,8 +131,8 @@ MUTATIONS: tuple[Mutation, ...] = (
     ),
     Mutation(
         "refl_seq", "FRI reflSeqCount", "hal/fri/remote.py",
-        "refl_seq=msr.send_seq)",
-        "refl_seq=msr.refl_seq)",
+        "refl_seq=msr.send_seq)\n        try:\n            self._sock.sendto(wire, self.krc_address)",
+        "refl_seq=msr.refl_seq)\n        try:\n            self._sock.sendto(wire, self.krc_address)",
         ("tests/test_fri_remote.py::test_answers_every_msr_once_with_head_set",),
         "the CMD reflects the MSR's reflSeqCount instead of its sendSeqCount",
     ),
