@@ -30,16 +30,9 @@ import numpy as np
 from anycontact.common import array_table as at
 from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy, float_offsets
+from anycontact.hal.interface import Command, Strategy
+from anycontact.hal.sim import command_layout as cl
 
-_JNTPOS, _JNTTRQ = int(CmdFlags.JNTPOS), int(CmdFlags.JNTTRQ)
-_JNTSTIFF, _JNTDAMP = int(CmdFlags.JNTSTIFF), int(CmdFlags.JNTDAMP)
-_CARTPOS, _TCPFT = int(CmdFlags.CARTPOS), int(CmdFlags.TCPFT)
-_CARTSTIFF, _CARTDAMP = int(CmdFlags.CARTSTIFF), int(CmdFlags.CARTDAMP)
-_POSITION, _CARTESIAN = int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)
-_CMD_OFF = float_offsets(CMD_FLOAT_FIELDS)
-#: where the joint fields start in a Command's wire-order float block (Command.floats)
-_POS, _TRQ, _STIFF, _DAMP = (_CMD_OFF[k] for k in ("jnt_pos", "add_jnt_trq", "jnt_stiffness", "jnt_damping"))
 #: largest |RᵀR − I| element of an acceptable commanded rotation (float32 on the wire gives ~1e-7)
 FRAME_TOLERANCE = 1e-4
 
@@ -78,8 +71,9 @@ def joint_command_in_range_at(tab, position, flags):
     float block (Command.floats), q_target, lo, hi, step_max] (:meth:`CommandCheck.bind`)."""
     cmd = at.f64_1d(tab, 0)
     n = at.f64_1d(tab, 1).shape[0]
-    return joint_command_in_range(position, flags, cmd[_POS:_POS + n], cmd[_TRQ:_TRQ + n], cmd[_STIFF:_STIFF + n],
-                                  cmd[_DAMP:_DAMP + n], at.f64_1d(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
+    pos, trq, stiff, damp = cl.CMD_POS, cl.CMD_TRQ, cl.CMD_STIFF, cl.CMD_DAMP
+    return joint_command_in_range(position, flags, cmd[pos:pos + n], cmd[trq:trq + n], cmd[stiff:stiff + n],
+                                  cmd[damp:damp + n], at.f64_1d(tab, 1), at.f64_1d(tab, 2), at.f64_1d(tab, 3),
                                   at.f64_1d(tab, 4))  # fmt: skip
 
 
@@ -130,11 +124,11 @@ class CommandCheck:
             self.latched = flags
         elif flags != self.latched:
             return f"cmdFlags changed in command mode ({self.latched:#x} -> {flags:#x})"
-        if strategy == _CARTESIAN:
+        if strategy == cl.CARTESIAN_IMPEDANCE:
             return self._cartesian(cmd, flags, cart_target)
         bound = self._bound  # the emulator's own command: the address-table call, inline (one Python call less)
         if bound is not None and cmd.floats is bound[0] and q_target is bound[1]:
-            if joint_command_in_range_at(self._table.table, strategy == _POSITION, flags):
+            if joint_command_in_range_at(self._table.table, strategy == cl.JOINT_POSITION, flags):
                 return ""
         elif self._joint_in_range(cmd, flags, strategy, q_target):
             return ""
@@ -143,37 +137,38 @@ class CommandCheck:
     # -- joint strategies -------------------------------------------------------------------------
     def _joint_in_range(self, cmd: Command, flags: int, strategy: int, q_target: np.ndarray) -> bool:
         """Fast path: every field the KRC reads within its bounds in one compiled pass (NaN fails)."""
-        return joint_command_in_range(strategy == _POSITION, flags, cmd.jnt_pos, cmd.add_jnt_trq, cmd.jnt_stiffness,
-                                      cmd.jnt_damping, q_target, self._lo, self._hi, self.step_max)  # fmt: skip
+        return joint_command_in_range(strategy == cl.JOINT_POSITION, flags, cmd.jnt_pos, cmd.add_jnt_trq,
+                                      cmd.jnt_stiffness, cmd.jnt_damping, q_target, self._lo, self._hi,
+                                      self.step_max)  # fmt: skip
 
     def _joint_fault(self, cmd: Command, flags: int, strategy: int, q_target: np.ndarray) -> str:
         """Slow path: the reason a joint command is refused ('' if it is acceptable after all)."""
-        position = strategy == _POSITION
-        if position or flags & _JNTPOS:
+        position = strategy == cl.JOINT_POSITION
+        if position or flags & cl.JNTPOS:
             q = cmd.jnt_pos
             if not np.all(np.isfinite(q)):
                 return "non-finite jntPos"
             if np.any(q < self.q_min) or np.any(q > self.q_max):
                 return "jntPos beyond the position limits"
-            stiff = position or (flags & _JNTSTIFF and np.any(cmd.jnt_stiffness > 0))
+            stiff = position or (flags & cl.JNTSTIFF and np.any(cmd.jnt_stiffness > 0))
             if stiff and np.any(np.abs(q - q_target) > self.step_max):
                 return "jntPos step beyond the velocity limits"
         if strategy == int(Strategy.JOINT_IMPEDANCE):
-            if flags & _JNTTRQ:
+            if flags & cl.JNTTRQ:
                 t = cmd.add_jnt_trq
                 if not np.all(np.isfinite(t)):
                     return "non-finite addJntTrq"
                 if np.any(np.abs(t) > self.tau_max):
                     return "addJntTrq beyond the torque limits"
-            if flags & _JNTSTIFF and _out_of_range(cmd.jnt_stiffness, 0.0, self.stiffness_max):
+            if flags & cl.JNTSTIFF and _out_of_range(cmd.jnt_stiffness, 0.0, self.stiffness_max):
                 return "jntStiffness out of range"
-            if flags & _JNTDAMP and _out_of_range(cmd.jnt_damping, 0.0, self.damping_max):
+            if flags & cl.JNTDAMP and _out_of_range(cmd.jnt_damping, 0.0, self.damping_max):
                 return "jntDamping out of range"
         return ""
 
     # -- Cartesian impedance ----------------------------------------------------------------------
     def _cartesian(self, cmd: Command, flags: int, cart_target: np.ndarray) -> str:
-        if flags & _CARTPOS:
+        if flags & cl.CARTPOS:
             reason = frame_fault(cmd.cart_pos)
             if reason:
                 return f"cartPos {reason}"
@@ -184,17 +179,17 @@ class CommandCheck:
             c = 0.5 * (float(np.sum(f[:, :3] * cart_target[:, :3])) - 1.0)  # cos of the relative angle
             if math.acos(min(1.0, max(-1.0, c))) > self.cart_step_max[1]:
                 return "cartPos rotation step beyond the Cartesian velocity limit"
-        if flags & _CARTSTIFF and _out_of_range(cmd.cart_stiffness, 0.0, self.cart_stiffness_max):
+        if flags & cl.CARTSTIFF and _out_of_range(cmd.cart_stiffness, 0.0, self.cart_stiffness_max):
             return "cartStiffness out of range"
-        if flags & _CARTDAMP and _out_of_range(cmd.cart_damping, 0.0, self.cart_damping_max):
+        if flags & cl.CARTDAMP and _out_of_range(cmd.cart_damping, 0.0, self.cart_damping_max):
             return "cartDamping out of range"
-        if flags & _TCPFT:
+        if flags & cl.TCPFT:
             ft = cmd.add_tcp_ft
             if not np.all(np.isfinite(ft)):
                 return "non-finite addTcpFT"
             if np.any(np.abs(ft[0:3]) > self.force_max) or np.any(np.abs(ft[3:6]) > self.torque_max):
                 return "addTcpFT beyond the TCP wrench limits"
-        if flags & _JNTPOS and _out_of_range(cmd.jnt_pos, self.q_min, self.q_max):
+        if flags & cl.JNTPOS and _out_of_range(cmd.jnt_pos, self.q_min, self.q_max):
             return "null-space jntPos non-finite or beyond the position limits"
         return ""
 

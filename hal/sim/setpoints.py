@@ -27,21 +27,12 @@ import numpy as np
 from anycontact.common import array_table as at
 from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams
-from anycontact.hal.interface import CMD_FLOAT_FIELDS, CmdFlags, Command, Strategy, float_offsets
+from anycontact.hal.interface import Command
 from anycontact.hal.sim import cartesian as cz
+from anycontact.hal.sim import command_layout as cl
 from anycontact.hal.sim import rigid_body as rb
 from anycontact.hal.sim.config import EmulatorConfig
 from anycontact.hal.sim.torque_loop import KrcTorqueControl, joint_targets
-
-_JNTPOS, _JNTTRQ = int(CmdFlags.JNTPOS), int(CmdFlags.JNTTRQ)
-_JNTSTIFF, _JNTDAMP = int(CmdFlags.JNTSTIFF), int(CmdFlags.JNTDAMP)
-_CARTPOS, _TCPFT = int(CmdFlags.CARTPOS), int(CmdFlags.TCPFT)
-_CARTSTIFF, _CARTDAMP = int(CmdFlags.CARTSTIFF), int(CmdFlags.CARTDAMP)
-_POSITION, _CARTESIAN = int(Strategy.JOINT_POSITION), int(Strategy.CARTESIAN_IMPEDANCE)
-_CMD_OFF = float_offsets(CMD_FLOAT_FIELDS)
-#: where the joint fields start in a Command's wire-order float block (Command.floats)
-CMD_POS, CMD_TRQ = _CMD_OFF["jnt_pos"], _CMD_OFF["add_jnt_trq"]
-CMD_STIFF, CMD_DAMP = _CMD_OFF["jnt_stiffness"], _CMD_OFF["jnt_damping"]
 
 
 @nb.njit(cache=True)
@@ -55,19 +46,19 @@ def joint_command_targets(cmd, flags, position, q_target, cmd_jnt_pos, offset, q
     (commanded − cmdJntPos), the joint-law rows ``jt`` (torque_loop.joint_targets, from ``q_target``
     to the new position) and then ``q_target`` := the new position [rad]."""
     n = q_target.shape[0]
-    take_pos = position or (flags & _JNTPOS) != 0
+    take_pos = position or (flags & cl.JNTPOS) != 0
     for i in range(n):
         if take_pos:
-            q_next[i] = cmd[CMD_POS + i]
+            q_next[i] = cmd[cl.CMD_POS + i]
             offset[i] = q_next[i] - cmd_jnt_pos[i]
         else:
             q_next[i] = q_target[i]
         if not position:
-            if flags & _JNTSTIFF:
-                k_cmd[i] = cmd[CMD_STIFF + i]
-            if flags & _JNTDAMP:
-                d_cmd[i] = cmd[CMD_DAMP + i]
-            tau_cmd[i] = cmd[CMD_TRQ + i] if flags & _JNTTRQ else 0.0
+            if flags & cl.JNTSTIFF:
+                k_cmd[i] = cmd[cl.CMD_STIFF + i]
+            if flags & cl.JNTDAMP:
+                d_cmd[i] = cmd[cl.CMD_DAMP + i]
+            tau_cmd[i] = cmd[cl.CMD_TRQ + i] if flags & cl.JNTTRQ else 0.0
     if position:
         joint_targets(jt, q_target, q_next, k_pos, d_pos, tau_cmd, False, m_diag, period_s)
     else:
@@ -191,15 +182,15 @@ class KrcSetpoints:
 
     def from_command(self, cmd: Command, strategy: int, m_diag: np.ndarray, q_msr: np.ndarray) -> None:
         flags = int(cmd.flags)
-        if strategy == _CARTESIAN:
+        if strategy == cl.CARTESIAN_IMPEDANCE:
             self._cartesian(cmd, flags, m_diag, q_msr)
             return
         ctrl = self.controller
         bound = self._bound
         if bound is not None and cmd.floats is bound[0] and m_diag is bound[1]:
-            joint_command_targets_at(self._table.table, flags, strategy == _POSITION, self.period)
+            joint_command_targets_at(self._table.table, flags, strategy == cl.JOINT_POSITION, self.period)
         else:
-            joint_command_targets(cmd.floats, flags, strategy == _POSITION, self.q_target, self.cmd_jnt_pos,
+            joint_command_targets(cmd.floats, flags, strategy == cl.JOINT_POSITION, self.q_target, self.cmd_jnt_pos,
                                   self.offset, self._q_next, self.k_cmd, self.d_cmd, self.tau_cmd, self.k_pos,
                                   self.d_pos, ctrl.joint_targets, m_diag, self.period)  # fmt: skip
         ctrl.joint_targets_written(self.n_ticks)
@@ -207,17 +198,17 @@ class KrcSetpoints:
     def _cartesian(self, cmd: Command, flags: int, m_diag: np.ndarray, q_msr: np.ndarray) -> None:
         ct, nt = self._ct, self._nt
         p_from = self.cart_target[:, 3].copy()
-        if flags & _CARTPOS:
+        if flags & cl.CARTPOS:
             self.cart_target[:] = cmd.cart_pos.reshape(3, 4)
-        if flags & _CARTSTIFF:
+        if flags & cl.CARTSTIFF:
             cz.fri_to_xyz(cmd.cart_stiffness, self.cart_k)
-        if flags & _CARTDAMP:
+        if flags & cl.CARTDAMP:
             cz.fri_to_xyz(cmd.cart_damping, self.cart_d)
-        if flags & _TCPFT:
+        if flags & cl.TCPFT:
             cz.fri_to_xyz(cmd.add_tcp_ft, self.cart_f)
         else:
             self.cart_f[:] = 0.0
-        if flags & _JNTPOS:
+        if flags & cl.JNTPOS:
             self.q_null[:] = cmd.jnt_pos
         # damping from the Cartesian inertia of the nominal model at the measured position
         cz.flange_state(self.chain, self.params.flange_z_offset, np.ascontiguousarray(q_msr), self._pose, self._J,
