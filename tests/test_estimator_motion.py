@@ -356,8 +356,8 @@ def test_rank_hysteresis_keeps_a_direction_near_the_threshold() -> None:
 @pytest.mark.slow
 def test_acceleration_torque_gain_removes_the_inertial_share_the_torque_samples_miss(params: RobotParams) -> None:
     """Free motion at 1.5 rad/s, exact model, no contact: r should be 0. With β = 0 it follows
-    ≈ 2 % of the filtered M q̈ on A1/A2; the default β takes more than a third of that away (rms
-    0.08 -> 0.035 Nm measured), and a wrong sign makes it worse."""
+    ≈ 2.5 % of the filtered M_ii q̈_i on A1/A2; the default β takes more than a third of that away
+    (rms 0.08 -> 0.035 Nm measured with the first, row form), and a wrong sign makes it worse."""
     rec = em.free_motion_case(params, "table", 1.5, 1, mass_error=0.0)
 
     def rms(cfg: EstimatorConfig) -> float:
@@ -368,3 +368,27 @@ def test_acceleration_torque_gain_removes_the_inertial_share_the_torque_samples_
     wrong = rms(EstimatorConfig(acceleration_torque_gain=tuple(-beta)))
     print(f"\nrms r A1/A2: β = 0 {without:.4f}, default {default:.4f}, -β {wrong:.4f} Nm")
     assert default < 0.65 * without < wrong
+
+
+@pytest.mark.slow
+def test_the_inertial_share_follows_each_joints_own_acceleration(params: RobotParams) -> None:
+    """A2 alone moving (1 rad/s peak, exact model, sensor noise on): the missing share of the
+    inertial torque appears on A2 only, as β₂ M₂₂ q̈₂. The default (diagonal) form removes it from
+    A2; the row form β_i (M q̈)_i puts β₄ M₄₂ q̈₂ (M₄₂ ≈ −0.7 kg m²) onto A4, where the sampled τ_J
+    misses nothing (measured with one joint moving at a time: A4's error is 1 % of that coupling)."""
+    q0 = np.radians(em.POSES_DEG["home"])
+    amplitude = np.zeros(7)
+    amplitude[1] = -1.0 / 1.5
+    mot = em.CosineMotion(q0, amplitude, 1.5)
+    rec = em.record(params, "a2_alone", 0.3 + 2.0 * np.pi / 1.5 + 0.2, q0=q0, motion=lambda t: mot(t - 0.3), seed=3)
+
+    def rms(cfg: EstimatorConfig) -> np.ndarray:
+        return np.sqrt(np.mean(em.replay(rec, params, cfg).r[80:] ** 2, axis=0))
+
+    diagonal, without = rms(EstimatorConfig()), rms(EstimatorConfig(acceleration_torque_gain=(0.0,)))
+    row = rms(EstimatorConfig(acceleration_torque="row"))
+    print(f"\nrms r A2 / A4 [Nm]: β = 0 {without[1]:.4f} / {without[3]:.4f}, diagonal {diagonal[1]:.4f} / "
+          f"{diagonal[3]:.4f}, row {row[1]:.4f} / {row[3]:.4f}")
+    assert diagonal[1] < 0.8 * without[1]
+    assert abs(diagonal[3] - without[3]) < 0.1 * without[3]  # A4: the diagonal form adds nothing there
+    assert row[3] > 1.1 * diagonal[3]  # the row form does

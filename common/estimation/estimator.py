@@ -12,13 +12,16 @@ same instant, and a late q̇ leaves 0.3-0.5 Nm in r at 1.5 rad/s — the false d
 20. The residual starts (p(0)) at the first sample whose q̇ is the parabola's and holds r while
 the velocity estimate restarts after a gap.
 
-Acceleration torque (``acceleration_torque_gain`` β): the residual uses τ + β ⊙ (M q̈). On the
-emulator's arm under 5 ms joint-position set points the sampled τ_J misses a fixed share of the
-inertial torque (with the exact model and the true q̇, r follows ≈ 2 % of the filtered M q̈ on
-A1/A2, 1 % on A4; commanding at 1-2 ms removes it, so it is the sampled response to the set-point
-steps, not the model). Identified by least squares of r against the filtered M q̈ in contact-free
-1.5 rad/s motions from three poses: β = 0.018-0.035 (A1), 0.021-0.023 (A2), 0.006-0.012 (A4),
-|β| < 0.015 elsewhere; it halves the rms of r on A1/A2 there (0.066 → 0.021, 0.097 → 0.045 Nm).
+Acceleration torque (``acceleration_torque_gain`` β): the residual uses τ + β ⊙ diag(M) ⊙ q̈
+(``acceleration_torque = "diagonal"``; ``"row"``: τ + β ⊙ (M q̈), the first form). On the
+emulator's arm under 5 ms joint-position set points the sampled τ_J misses a fixed share of each
+joint's own inertial torque M_ii q̈_i (commanding at 1-2 ms removes it, so it is the sampled
+response to the set-point steps, not the model). Identified with one joint moving at a time
+(exact model, true q̇, no sensor noise, 0.3 rad/s, two poses): the error is on the moving joint
+only, 2.1-2.7 % of M_ii q̈_i on A1-A4 (γ = 0.036-0.040, 0.049-0.055, 0.0072, 0.0094-0.0096 kg m²),
+≤ 0.002 kg m² on A5-A7; the coupling torques M_ij q̈_j of the other joints carry none of it, which
+is why the row form's gains varied between motions (β_A4 −0.06 … +0.01). Free motion at 1.5 rad/s
+(table pose): rms r on A1/A2 0.081 Nm with β = 0, 0.035 with the row form, 0.025 with this.
 A real arm needs its own identification (the same fit on a free motion; β = 0 turns it off).
 
 The contact location arrives asynchronously (perception, ~30 Hz) through
@@ -96,13 +99,19 @@ class EstimatorConfig(ConfigStruct, frozen=True):
     compensate_bias: bool = False
     fit_tolerance_abs: NonNegFloat = 1.0  # [Nm]
     fit_tolerance_rel: NonNegFloat = 0.2
-    #: β per joint (one value = every joint) [-]: the residual uses τ + β ⊙ (M q̈) — the measured
-    #: joint torque of an arm under 5 ms joint-position set points misses ≈ 2 % of the inertial
-    #: torque on A1/A2 (identified on the emulator with the exact model in free motion, see the
-    #: module docstring); 0 switches it off. q̈ is the estimator's own (0 with ``velocity = "input"``)
-    acceleration_torque_gain: tuple[float, ...] = (0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0)
+    #: β per joint (one value = every joint) [-]: the residual uses τ + β ⊙ diag(M) ⊙ q̈ — the measured
+    #: joint torque of an arm under 5 ms joint-position set points misses ≈ 2.5 % of each joint's own
+    #: inertial torque on A1-A4 (identified on the emulator with the exact model, one joint moving at
+    #: a time, see the module docstring); 0 switches it off. q̈ is the estimator's own (0 with ``velocity = "input"``)
+    acceleration_torque_gain: tuple[float, ...] = (0.026, 0.026, 0.021, 0.022, 0.0, 0.0, 0.0)
+    #: what β multiplies: "diagonal" = each joint's own inertial torque M_ii q̈_i (measured: the
+    #: missing share follows a joint's own acceleration alone, see the module docstring), "row" =
+    #: the whole (M q̈)_i (the first identification, β = 0.02, 0.022, 0, 0.01 on A1-A4)
+    acceleration_torque: str = "diagonal"
 
     def __post_init__(self) -> None:
+        if self.acceleration_torque not in ("diagonal", "row"):
+            raise ValueError(f"acceleration_torque must be 'diagonal' or 'row', got {self.acceleration_torque!r}")
         if self.velocity not in VELOCITY_SOURCES:
             raise ValueError(f"velocity must be one of {VELOCITY_SOURCES}, got {self.velocity!r}")
         b = np.asarray(self.acceleration_torque_gain, dtype=float)
@@ -210,7 +219,8 @@ class ContactEstimator:
         self._cfg_i = np.array([fc.lag_compensation, fc.method == "damped", fc.smoothing_sigma > 0.0,
                                 cfg.compensate_bias, cfg.force_only_when_detected, self._disc, self._max_age_ns,
                                 vel is not None, vel.max_gap if vel is not None else 0,
-                                self.model.coriolis_matrix], dtype=np.int64)  # kernels.ECI_*
+                                self.model.coriolis_matrix,
+                                cfg.acceleration_torque == "diagonal"], dtype=np.int64)  # kernels.ECI_*
         self._state_f = np.zeros(2)  # [t_prev, dt] (kernels.EF_*)
         #: [has previous, ready previous, valid, single contact's link, its rank] (EI_*)
         self._state_i = np.zeros(5, dtype=np.int64)

@@ -614,11 +614,13 @@ EI_HAS_PREV, EI_READY_PREV, EI_VALID, EI_SMOOTH_LINK, EI_RANK_PREV = 0, 1, 2, 3,
 #: its config: float [sigma_min, damping, τ_r, smoothing σ_ref, τ_max, noise, gate, fit tol abs, rel, period_s,
 #: σ a direction needs to become observable again],
 #: int [lag compensation, damped, smoothing, compensate bias, force only when detected, discretisation,
-#: max point age ns, quadratic velocity, velocity max_gap, the model computes the Coriolis matrix]
+#: max point age ns, quadratic velocity, velocity max_gap, the model computes the Coriolis matrix,
+#: the acceleration torque from M's diagonal]
 EC_SIGMA_MIN, EC_DAMPING, EC_TAU_R, EC_SMOOTH_SIGMA, EC_SMOOTH_MAX, EC_SMOOTH_NOISE, EC_SMOOTH_GATE = range(7)
 EC_FIT_ABS, EC_FIT_REL, EC_PERIOD, EC_SIGMA_REGAIN = 7, 8, 9, 10
 ECI_LAG, ECI_DAMPED, ECI_SMOOTH, ECI_BIAS, ECI_FORCE_ONLY, ECI_DISC, ECI_MAX_AGE, ECI_QUADRATIC, ECI_MAX_GAP = range(9)
 ECI_WITH_C = 9
+ECI_ACC_DIAGONAL = 10  # the acceleration torque is β_i M_ii q̈_i (1) or β_i (M q̈)_i (0)
 #: the point report: int [count, valid, oldest stamp ns]
 PM_COUNT, PM_VALID, PM_OLDEST = 0, 1, 2
 #: the cycle's scalar results: float [detection_ratio, point_age_s, fit_error_norm], int [detected,
@@ -695,17 +697,22 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
     contacts the kinematics are done here and ``out_i[OI_MULTI]`` asks the caller for the forces.
     ``A_*``, ``B_*``: the arrays of :func:`filter_link_jacobians`; ``jacs`` (2, N, 3, n):
     the points' Jacobians and their filtered ones. ``tq`` (2, n): row 0 the acceleration torque
-    gain β, row 1 the torque the residual uses, τ + β ⊙ (M q̈) [Nm] (:class:`~.estimator.EstimatorConfig`)."""
+    gain β, row 1 the torque the residual uses, τ + β ⊙ diag(M) ⊙ q̈ (``cfg_i[ECI_ACC_DIAGONAL]``, the
+    default) or τ + β ⊙ (M q̈) [Nm] (:class:`~.estimator.EstimatorConfig`)."""
     ck.model_terms(M_pin, C_pin, g_pin, nle_pin, model_q, model_qd, added_inertia, cfg_i[ECI_WITH_C] != 0, z_offset,
                 axis, M, C, g, nle, cq, chain, rot)
     dt = state_f[EF_DT]
     n = tau.shape[0]
+    diagonal = cfg_i[ECI_ACC_DIAGONAL] != 0
     for i in range(n):
         s = 0.0
         b = tq[0, i]
         if b != 0.0:
-            for j in range(n):
-                s += M[i, j] * qdd[j]
+            if diagonal:  # the joint's own inertial torque M_ii q̈_i
+                s = M[i, i] * qdd[i]
+            else:
+                for j in range(n):
+                    s += M[i, j] * qdd[j]
         tq[1, i] = tau[i] + b * s
     residual_advance(M, C, g, model_qd, tq[1], t, state_i[EI_VALID] != 0, K, res_cfg_f, res_cfg_i, RS, res_f, res_i)
     last_step = res_i[RI_LAST_STEP]
