@@ -27,6 +27,7 @@ KERNEL_MODULES = (
     "common/estimation/kernels.py",
     "common/control/kernels.py",
     "common/perception/kernels.py",
+    "common/recording/depth_codec_kernels.py",
     "hal/sim/cartesian.py",
     "hal/sim/command_check.py",
     "hal/sim/krc_measurement.py",

@@ -119,6 +119,15 @@ def encoding_costs(depth_from: str | None = None) -> dict[str, object]:
                      ("lz4", lambda d: lz4.frame.compress(d, content_checksum=True))):
         ms, c = _timed(lambda fn=fn: fn(pb), 10)
         out[f"{name}_ms"], out[f"{name}_bytes"] = ms, len(c)
+    # the rank-delta depth encoding (--depth-encoding rank-delta8): its own cost, then its chunk's zstd 1
+    from anycontact.common.recording.depth_codec import RankDeltaEncoder
+
+    encoder = RankDeltaEncoder()
+    encoder.encode(frame.depth, frame.width)  # the first call loads the compiled kernels
+    ms, rd = _timed(lambda: encoder.encode(frame.depth, frame.width), 10)
+    out["rank_delta8_encode_ms"], out["rank_delta8_raw_bytes"] = ms, len(rd)
+    ms, c = _timed(lambda: ChunkCompressor("zstd", 1)(rd), 10)
+    out["rank_delta8_zstd1_ms"], out["rank_delta8_zstd1_bytes"] = ms, len(c)
     try:
         import warnings
 
@@ -252,7 +261,7 @@ def _wait_listening(port: int, timeout: float = 20.0) -> None:
 # --------------------------------------------------------------------------- end to end
 
 def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True, floor_mode: str = "drain",
-               receive_pause_s: float | None = None) -> dict[str, object]:
+               receive_pause_s: float | None = None, depth_encoding: str = "raw") -> dict[str, object]:
     robot, port, floor_port = f"bench-{uuid.uuid4().hex[:6]}", free_tcp_port(), free_tcp_port()
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
@@ -261,7 +270,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
         floor_out = Path(tmp) / "floor.json"
         rec = subprocess.Popen([sys.executable, "-m", "anycontact.services.recorder", "--robot", robot, "--listen",
                                 f"tcp/127.0.0.1:{port}", "--out", str(out), "--compression", compression,
-                                "--report-json", str(report_path),
+                                "--report-json", str(report_path), "--depth-encoding", depth_encoding,
                                 *([] if receive_pause_s is None else ["--receive-pause", str(receive_pause_s)])],
                                cwd=child_cwd(), env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -303,7 +312,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
                 if short in floor_fig["seen"]:
                     recorded.setdefault(short, set()).add(msg.sequence)
         return {
-            "seconds": seconds, "qos": qos, "compression": compression,
+            "seconds": seconds, "qos": qos, "compression": compression, "depth_encoding": depth_encoding,
             "sent": sum(sent.values()), "written": report["written"], "missing": report["missing"],
             "dropped_overflow": report["dropped_overflow"],
             "gaps_by_stream": {k.split("/", 2)[-1]: v["missing"] for k, v in report["streams"].items()},
@@ -490,6 +499,8 @@ def main(argv: list[str]) -> int:
                    help="the load's QoS: fabric (default, the live per-stream QoS) or block (every loss is ours)")
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd",
                    help="the recorder's chunk compression (default: zstd)")
+    p.add_argument("--depth-encoding", choices=("raw", "rank-delta8"), default="raw",
+                   help="the recorder's depth encoding (default: raw 16UC1)")
     p.add_argument("--profile", help="run this deploy profile (e.g. sim) instead of the load processes")
     p.add_argument("--no-floor", action="store_true", help="skip the bare-subscriber floor measurement")
     p.add_argument("--crash", type=int, metavar="N", help="kill -9 the recorder N times under load, restart it at once")
@@ -514,7 +525,7 @@ def main(argv: list[str]) -> int:
         figures["profile_run"] = profile_run(a.profile, a.seconds, not a.no_floor)
     else:
         figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor, a.floor_mode,
-                                           a.receive_pause)
+                                           a.receive_pause, a.depth_encoding)
     figures["host_after"] = host_context()
     print(json.dumps(figures, indent=1))
     write_report(a.out, figures)

@@ -182,6 +182,8 @@ class McapLogWriter:
         ``write`` or ``tick``; bounds what a ``kill -9`` can lose.
     compression: ``zstd`` (default: the bulk chunks with :data:`ZSTD_DEPTH_PARAMS`, the others at
         level :data:`ZSTD_SMALL_LEVEL`; ``zstd_level``: both at that level), ``lz4`` or ``none``.
+    bulk_zstd_level: the bulk chunks' zstd level instead (e.g. 1 for depth already rank-delta coded,
+        :mod:`.depth_codec`, where the double-fast search buys nothing).
     """
 
     def __init__(
@@ -193,12 +195,13 @@ class McapLogWriter:
         flush_interval_s: float = 0.2,
         zstd_level: int | None = None,
         reserve_bytes: int = RESERVE_BYTES,
+        bulk_zstd_level: int | None = None,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}")
         self.path = Path(path)
         self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        self._compress = ChunkCompressor(compression, zstd_level)
+        self._compress = ChunkCompressor(compression, zstd_level if bulk_zstd_level is None else bulk_zstd_level)
         self._small = _OpenChunk(ChunkCompressor(compression, ZSTD_SMALL_LEVEL if zstd_level is None else zstd_level))
         self._bulk = _OpenChunk(self._compress)
         self._group_of: dict[int, _OpenChunk] = {}  # channel id -> the chunk it fills

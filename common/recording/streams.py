@@ -31,6 +31,7 @@ import numpy as np
 
 from anycontact.common import messages as m
 from anycontact.common import topics as tp
+from anycontact.common.recording import depth_codec
 from anycontact.common.recording.jsonschema import schema_json
 from anycontact.common.recording.protobuf import (
     RAW_IMAGE_DESCRIPTOR,
@@ -189,11 +190,30 @@ def depth_to_raw_image_parts(frame: m.DepthFrame, frame_id: str,
     return head, frame.depth, tail
 
 
+#: how a recording may hold the depth pixels: ``raw`` = ``16UC1`` (Foxglove shows it), ``rank-delta8``
+#: = :mod:`.depth_codec` (lossless, 25 % smaller and cheaper to compress; Foxglove names the
+#: encoding as one it cannot show)
+DEPTH_ENCODINGS = ("raw", "rank-delta8")
+
+
+def depth_to_rank_delta_parts(frame: m.DepthFrame, frame_id: str, encoder: depth_codec.RankDeltaEncoder,
+                              wall_offset_ns: int = 0) -> tuple[bytes, bytes, bytes]:
+    """The RawImage of a depth frame with its pixels in :data:`~.depth_codec.ENCODING`, as (head, data, tail)."""
+    img = _raw_image_of(frame, frame_id, wall_offset_ns)
+    img.encoding = depth_codec.ENCODING
+    data = encoder.encode(frame.depth, frame.width)
+    head, tail = raw_image_head_tail(img, len(data))
+    return head, data, tail
+
+
 def depth_from_raw_image(data: bytes | memoryview) -> m.DepthFrame:
-    """Rebuild the DepthFrame recorded by :func:`depth_to_raw_image` (raises ValueError when malformed)."""
+    """Rebuild the DepthFrame recorded by :func:`depth_to_raw_image` or :func:`depth_to_rank_delta_parts`
+    (raises ValueError when malformed)."""
     img = decode_raw_image(data)
-    if img.encoding not in ("16UC1", "mono16"):
-        raise ValueError(f"depth image encoding {img.encoding!r}, expected 16UC1")
+    if img.encoding == depth_codec.ENCODING:
+        img.data = depth_codec.decode(img.data, img.width, img.height)
+    elif img.encoding not in ("16UC1", "mono16"):
+        raise ValueError(f"depth image encoding {img.encoding!r}, expected 16UC1 or {depth_codec.ENCODING}")
     if len(img.data) != 2 * img.width * img.height:
         raise ValueError(f"depth image of {len(img.data)} bytes for {img.width}x{img.height}")
     fields: dict[str, Any] = {"source": img.source, "seq": img.seq, "stamp": img.stamp_ns, "width": img.width,
@@ -247,10 +267,15 @@ def _wall(stamp_ns: int, offset_ns: int) -> int:
     return stamp_ns + offset_ns if stamp_ns else 0
 
 
-def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAMERA) -> StreamSpec:
+def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAMERA,
+              depth_encoding: str = "raw") -> StreamSpec:
     """The recording rule of one stream segment (``state``, ``depth`` ...); ``wall_offset_ns`` turns
-    the messages' monotonic publish stamps into the wall-clock MCAP publish time."""
+    the messages' monotonic publish stamps into the wall-clock MCAP publish time; ``depth_encoding``
+    one of :data:`DEPTH_ENCODINGS`."""
+    if depth_encoding not in DEPTH_ENCODINGS:
+        raise ValueError(f"depth_encoding must be one of {list(DEPTH_ENCODINGS)}, got {depth_encoding!r}")
     msg_type = STREAM_TYPES[stream]
+    encoder = depth_codec.RankDeltaEncoder() if msg_type is m.DepthFrame and depth_encoding != "raw" else None
     decoder = m.Decoder(DepthFrameView, m.max_payload_bytes(m.DepthFrame)) if msg_type is m.DepthFrame \
         else m.Decoder(msg_type)
     seq_of, stamp_of = SEQ_AND_STAMP[msg_type]
@@ -270,7 +295,9 @@ def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAM
         else:
             seq = seq_of(msg)
         if msg_type is m.DepthFrame:
-            return depth_to_raw_image_parts(msg, frame_id, wall_offset_ns), seq, _wall(msg.stamp, wall_offset_ns)
+            parts = depth_to_raw_image_parts(msg, frame_id, wall_offset_ns) if encoder is None else \
+                depth_to_rank_delta_parts(msg, frame_id, encoder, wall_offset_ns)
+            return parts, seq, _wall(msg.stamp, wall_offset_ns)
         return _JSON.encode(msg), seq, _wall(stamp_of(msg), wall_offset_ns)
 
     if msg_type is m.DepthFrame:
@@ -284,10 +311,13 @@ def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAM
 class AnycontactStreams(StreamTable):
     """Lookup by the stream segment of the key; one spec (decoder, unwrapper) per concrete key."""
 
-    def __init__(self, streams: list[str] | None = None, wall_offset_ns: int = 0) -> None:
+    def __init__(self, streams: list[str] | None = None, wall_offset_ns: int = 0, depth_encoding: str = "raw") -> None:
         super().__init__({})
         self.allowed = set(STREAM_TYPES) if streams is None else set(streams)
         self.wall_offset_ns = wall_offset_ns
+        if depth_encoding not in DEPTH_ENCODINGS:
+            raise ValueError(f"depth_encoding must be one of {list(DEPTH_ENCODINGS)}, got {depth_encoding!r}")
+        self.depth_encoding = depth_encoding
         self._cache: dict[str, StreamSpec | None] = {}
 
     def lookup(self, key: str) -> StreamSpec | None:
@@ -296,7 +326,7 @@ class AnycontactStreams(StreamTable):
         except KeyError:
             pass
         stream = tp.stream_of(key)
-        spec = (make_spec(stream, self.wall_offset_ns, tp.service_of(key))
+        spec = (make_spec(stream, self.wall_offset_ns, tp.service_of(key), self.depth_encoding)
                 if stream in STREAM_TYPES and stream in self.allowed else None)
         self._cache[key] = spec
         return spec

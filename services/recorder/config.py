@@ -35,6 +35,10 @@ class RecorderConfig(ConfigStruct):
     #: [s] the receive thread's pause between two drains of that channel (0: wake for every sample);
     #: arrival stamps (the log times) are at most this late
     receive_pause_s: Annotated[float, msgspec.Meta(ge=0.0, le=0.05)] = 0.01
+    #: depth pixels in the file: ``raw`` = 16UC1 (Foxglove's Image panel shows them), ``rank-delta8`` =
+    #: lossless rank differences (common/recording/depth_codec.py: 25 % smaller, about half the
+    #: compression CPU; Foxglove cannot show that channel as an image, replay and plot read both)
+    depth_encoding: Literal["raw", "rank-delta8"] = "raw"
 
 # (no check(params, ...): validating needs nothing of the robot, and loading the robot's parameters
 # would cost a restarted recorder a second before it subscribes)

@@ -151,6 +151,7 @@ class RecorderService:
         robot_params: str = "lwr4",
         receive_queue: int = 20000,
         receive_pause_s: float = RECEIVE_PAUSE_S,
+        depth_encoding: str = "raw",
     ) -> None:
         self.zs = zs
         self.robot = robot
@@ -165,9 +166,12 @@ class RecorderService:
         self._wall0 = self._wall_open = time.monotonic()
         self._options = dict(compression=compression, flush_interval_s=flush_interval_s, streams=streams,
                              run_info=run_info or {}, derived=derived, scene_hz=scene_hz, tf_hz=tf_hz,
-                             points_hz=points_hz, points_stride=points_stride, robot_params=robot_params)
+                             points_hz=points_hz, points_stride=points_stride, robot_params=robot_params,
+                             depth_encoding=depth_encoding)
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}")
+        if depth_encoding not in ("raw", "rank-delta8"):
+            raise ValueError(f"depth_encoding must be raw or rank-delta8, got {depth_encoding!r}")
         self.recorder = Recorder(wall_offset_ns=self.wall_offset_ns)
         self._started_ns = self._mono0
         self._sub: Any = None
@@ -192,7 +196,9 @@ class RecorderService:
         if self.path.exists():  # the writer opens with O_EXCL: a recording is never overwritten
             raise FileExistsError(f"recorder: {self.path} exists; a recording is never overwritten "
                                   "(choose another path, or move that file away)")
-        writer = McapLogWriter(self.path, compression=o["compression"], flush_interval_s=o["flush_interval_s"])
+        # rank-delta coded depth: zstd level 1 finds what the double-fast search would (depth_codec)
+        writer = McapLogWriter(self.path, compression=o["compression"], flush_interval_s=o["flush_interval_s"],
+                               bulk_zstd_level=1 if o["depth_encoding"] != "raw" else None)
         writer.add_metadata(
             "run",
             {
@@ -207,7 +213,7 @@ class RecorderService:
                 **o["run_info"],
             },
         )
-        self.recorder.attach(writer, AnycontactStreams(o["streams"], self.wall_offset_ns))
+        self.recorder.attach(writer, AnycontactStreams(o["streams"], self.wall_offset_ns, o["depth_encoding"]))
         if o["derived"]:  # the viewing channels need the robot model (~1 s of CPU): built aside, adopted later
             self._deriver_thread = threading.Thread(target=self._build_deriver, name="recorder-derive-init",
                                                     daemon=True)
@@ -411,6 +417,7 @@ def run(ctx: Any) -> int:
                 derived=cfg.derived, scene_hz=cfg.scene_hz, tf_hz=cfg.tf_hz, points_hz=cfg.points_hz,
                 points_stride=cfg.points_stride, robot_params=self.ctx.profile.robot_params,
                 receive_queue=cfg.receive_queue, receive_pause_s=cfg.receive_pause_s,
+                depth_encoding=cfg.depth_encoding,
             )
             log.info(self.svc.prioritise_receiving(cfg.receive_rt_priority))
             self.svc.start()
@@ -459,6 +466,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="SCHED_FIFO priority of the Zenoh receive threads when permitted (default 10; 0 = none)")
     p.add_argument("--receive-pause", type=float, default=RECEIVE_PAUSE_S,
                    help="seconds between two drains of Zenoh's channel (default: %(default)s; 0 = wake per sample)")
+    p.add_argument("--depth-encoding", choices=("raw", "rank-delta8"), default="raw",
+                   help="depth pixels as 16UC1 (raw, Foxglove shows them) or rank-delta8 (lossless, smaller, cheaper)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--report-json", help="also write the final report as JSON here")
     a = p.parse_args(argv)
@@ -470,7 +479,7 @@ def main(argv: list[str] | None = None) -> int:
         svc = RecorderService(
             zs, a.robot, path, compression=a.compression, flush_interval_s=a.flush_interval,
             streams=a.streams.split(",") if a.streams else None, scene_hz=a.scene_hz, derived=not a.no_derived,
-            receive_pause_s=a.receive_pause,
+            receive_pause_s=a.receive_pause, depth_encoding=a.depth_encoding,
         )
         print(svc.prioritise_receiving(a.receive_rt_priority), file=sys.stderr, flush=True)
         report = svc.run_until(zs.stop, a.duration)
