@@ -61,10 +61,11 @@ ZSTD_SMALL_LEVEL = 1
 #: per frame in 2.2 ms; level 3 77.5 kB in 2.8 ms; these (double-fast strategy, window 2^19, hash
 #: 2^15, chain 2^16, matches >= 5 bytes) 76.2 kB in 2.6 ms; a larger window (2^21-2^22, to reach
 #: the previous frame) or long-distance matching 77-92 kB; negative levels -1/-3/-5 85-117 kB in
-#: 1.6-2.2 ms; lz4 160 kB in 0.8-1.0 ms. Pre-passes that would make the image no longer a plain
-#: 16UC1 RawImage were measured too and lose anyway (row delta 87 kB, previous-frame delta
-#: 105 kB, byte planes 86 kB). At 30 frames/s the 5 % over level 1 is what keeps a 40 s demo
-#: below 100 MB (~91 MB of depth + ~6 MB of the other streams).
+#: 1.6-2.2 ms; lz4 160 kB in 0.8-1.0 ms. Pre-passes on the mm values lose (row delta 87 kB,
+#: previous-frame delta 105 kB, byte planes 86 kB); a pre-pass on the values' ranks wins (57.6 kB,
+#: :mod:`.depth_codec`, the recorder's optional ``depth_encoding = "rank-delta8"``; not 16UC1).
+#: At 30 frames/s the 5 % over level 1 is what keeps a 40 s demo below 100 MB (~91 MB of depth +
+#: ~6 MB of the other streams).
 #: Re-measured on 36 recorded frames each of the lwr4 and the iiwa7 sim (5 alternating runs, medians,
 #: chunks of 6 frames): matches >= 4 bytes instead of 5 give 76.9 / 76.3 kB per frame instead of
 #: 77.3 / 76.6 kB at the same CPU (2.28 / 1.97 ms against 2.46 / 2.01 ms, within the noise). The
