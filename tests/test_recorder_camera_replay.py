@@ -33,8 +33,8 @@ def _frame(k: int, camera_x: float = -1.7) -> m.DepthFrame:
                         depth=img.tobytes(), fx=30.0 + k, fy=31.0, cx=15.5, cy=11.5, T_world_camera=list(T.ravel()))
 
 
-def record(path, n=6, cameras=("camera",), close=True):
-    rec = Recorder(McapLogWriter(path), AnycontactStreams())
+def record(path, n=6, cameras=("camera",), close=True, depth_encoding="raw"):
+    rec = Recorder(McapLogWriter(path), AnycontactStreams(depth_encoding=depth_encoding))
     rec.start()
     sent = {c: [] for c in cameras}
     for k in range(n):
@@ -56,9 +56,10 @@ def _check(got, f: m.DepthFrame) -> None:
     assert got.source == "replay" and np.isnan(got.robot_time_s)
 
 
-def test_mcap_replay_gives_back_every_frame_exactly(tmp_path):
+@pytest.mark.parametrize("depth_encoding", ["raw", "rank-delta8"])
+def test_mcap_replay_gives_back_every_frame_exactly(tmp_path, depth_encoding):
     path = tmp_path / "run.mcap"
-    sent, _ = record(path)
+    sent, _ = record(path, depth_encoding=depth_encoding)
     src = ReplaySource(path, realtime=False)
     src.open()
     assert src.format == "mcap" and src.intrinsics.width == W
