@@ -314,7 +314,7 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
         return {
             "seconds": seconds, "qos": qos, "compression": compression, "depth_encoding": depth_encoding,
             "sent": sum(sent.values()), "written": report["written"], "missing": report["missing"],
-            "dropped_overflow": report["dropped_overflow"],
+            "dropped_overflow": report["dropped_overflow"], "malformed": report["malformed"],
             "gaps_by_stream": {k.split("/", 2)[-1]: v["missing"] for k, v in report["streams"].items()},
             "recorder_cpu_s": cpu, "recorder_cpu_pct_of_core": 100.0 * cpu / wall,
             "recorder_steady_cpu_pct_of_core": report.get("steady_cpu_pct_of_core"),
