@@ -65,12 +65,14 @@ def compile_all(report: bool = True) -> float:
 
     from anycontact.common import pipeline
     from anycontact.common.perception.kernels import warm_up as perception_warm_up
+    from anycontact.common.recording.depth_codec import warm_up as depth_codec_warm_up
     from anycontact.hal.sim.emulator import compile_kernels
     from anycontact.hal.sunrise.kernel import warm_up as sunrise_warm_up
     from anycontact.services.cameras.kinect_sim import KinectSim
 
     steps = (("control path", pipeline.warm_up), ("emulator", compile_kernels), ("perception", perception_warm_up),
-             ("kinect-sim", lambda: KinectSim().render(np.zeros(7))), ("sunrise codec", sunrise_warm_up))
+             ("kinect-sim", lambda: KinectSim().render(np.zeros(7))), ("sunrise codec", sunrise_warm_up),
+             ("depth codec", depth_codec_warm_up))
     for name, step in steps:
         t = time.perf_counter()
         step()

@@ -102,3 +102,11 @@ def test_unknown_depth_encoding_is_refused() -> None:
         AnycontactStreams(depth_encoding="png")
     with pytest.raises(ValueError, match="depth_encoding"):
         make_spec("depth", depth_encoding="lz")
+
+
+def test_compile_builds_the_codec_cache() -> None:
+    """``anycontact compile`` warms the codec, so ``anycontact up`` never finds its cache missing."""
+    from anycontact.compile import missing_caches
+
+    depth_codec.warm_up()
+    assert not [f for f in missing_caches() if f.endswith("depth_codec_kernels.py")]

@@ -95,3 +95,10 @@ def decode(data: bytes | memoryview, width: int, height: int) -> bytes:
     if decode_rows(deltas, width, escapes, palette, out) != e:
         raise ValueError(f"{ENCODING}: the differences do not match the palette and escapes")
     return out.tobytes()
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) the kernels: ``anycontact compile`` calls it."""
+    img = np.array([[0, 800, 801], [4000, 0, 802]], "<u2").tobytes()
+    if decode(RankDeltaEncoder().encode(img, 3), 3, 2) != img:
+        raise RuntimeError(f"{ENCODING}: the round trip of the warm-up image failed")
