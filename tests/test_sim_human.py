@@ -276,3 +276,39 @@ def test_other_geometry_faults_are_named(params):
     # from +x the link-4 hand sits in the links 5/6 behind it, and so does the forearm
     p = problems({"direction": [1, 0, 0], "s": 0.0})
     assert "the hand is" in p and "the forearm is" in p and "inside link" in p
+
+
+def test_compiled_approach_placement_equals_the_python_geometry(params):
+    """The hand's approach position (compiled approach_touch) is surface_geometry + hand_centre at the
+    link's pose now, for side pushes, pushes along a capsule axis (end caps) and a fixed point_link."""
+    import mujoco
+
+    from anycontact.hal.sim.human import approach_touch, hand_centre, surface_geometry
+
+    emu = LwrEmulator(EmulatorConfig(scenario=None), params)
+    arm, hu = emu.arm, emu.human
+    rng = np.random.default_rng(3)
+    kinds = {"side": 0, "cap": 0, "fixed": 0}
+    for trial in range(300):
+        arm.data.qpos[:7] = params.home_q + rng.normal(0.0, 0.8, 7)
+        mujoco.mj_kinematics(arm.model, arm.data)
+        link = int(rng.integers(1, 8))
+        body = arm.link_body_ids[link - 1]
+        R, o = arm.data.xmat[body].reshape(3, 3), arm.data.xpos[body]
+        caps = [c for c in params.capsules if c.link == link]
+        cap = caps[0]
+        spec = {"link": link, "t_start": 1.0, "direction": list(rng.normal(size=3)), "s": float(rng.uniform())}
+        if trial % 3 == 1 and np.linalg.norm(cap.b - cap.a) > 1e-9:  # along the axis: an end cap
+            spec["direction"] = list(R @ (cap.b - cap.a) * rng.choice([-1.0, 1.0]) + rng.normal(0.0, 0.05, 3))
+        if trial % 3 == 2:  # a fixed point on the capsule's surface
+            u = np.cross(cap.b - cap.a, [0.3, 0.5, 0.7]) if np.linalg.norm(cap.b - cap.a) > 1e-9 else np.ones(3)
+            spec["point_link"] = list(cap.a + 0.4 * (cap.b - cap.a) + cap.radius * u / np.linalg.norm(u))
+        spec = ContactSpec.from_dict(spec)
+        pl, nl = surface_geometry(params, spec, R)
+        want = hand_centre(R @ pl + o, R @ nl)
+        on_cap = any(np.allclose(pl, end + cap.radius * nl) for end in (cap.a, cap.b))
+        kinds["fixed" if spec.point_link is not None else "cap" if on_cap else "side"] += 1
+        got = np.zeros(3)
+        approach_touch(arm.data.xmat, arm.data.xpos, body, hu._approach_constants(spec), spec.direction, got)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert min(kinds.values()) > 20, kinds

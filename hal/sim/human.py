@@ -59,6 +59,7 @@ and the millimetres; "warn" (default for scenarios built in code) records it in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -513,6 +514,67 @@ def place_touching_hand(xmat, body, normal_hand, point, d, last_hand, placed, mo
     return place_hand(h0, h1, h2, d, placed, mocap_pos, hand_i, forearm_i, hand_pos, forearm_pos)
 
 
+#: :func:`approach_touch`'s per-contact constants (:meth:`VirtualHuman._approach_constants`): mode
+#: (APPROACH_CAPSULE: surface_geometry's capsule case, from the link's rotation now; APPROACH_FIXED: a
+#: ``point_link`` contact, whose point and normal do not depend on the pose), then the capsule's
+#: a (3), b (3), radius and the spec's s, then the fixed point (3) and normal (3) in the link frame
+AP_MODE, AP_A, AP_B, AP_RADIUS, AP_S, AP_POINT, AP_NORMAL = 0, 1, 4, 7, 8, 9, 12
+AP_SIZE = 15
+APPROACH_CAPSULE, APPROACH_FIXED = 0.0, 1.0
+
+
+@nb.njit(cache=True)
+def approach_touch(xmat, xpos, body, geo, d, last_hand):
+    """Where the hand of a contact that has not started yet would touch: its centre [m, world] into
+    ``last_hand`` — :func:`surface_geometry` at the link's rotation now (``xmat[body]``, row-major),
+    the point to the world with ``xpos[body]``, then :func:`hand_centre` (the same steps as the
+    Python functions, in plain float arithmetic)."""
+    r = xmat[body]
+    if geo[AP_MODE] == APPROACH_FIXED:
+        p0, p1, p2 = geo[AP_POINT], geo[AP_POINT + 1], geo[AP_POINT + 2]
+        n0, n1, n2 = geo[AP_NORMAL], geo[AP_NORMAL + 1], geo[AP_NORMAL + 2]
+    else:
+        a0, a1, a2 = geo[AP_A], geo[AP_A + 1], geo[AP_A + 2]
+        b0, b1, b2 = geo[AP_B], geo[AP_B + 1], geo[AP_B + 2]
+        s = geo[AP_S]
+        c0, c1, c2 = a0 + s * (b0 - a0), a1 + s * (b1 - a1), a2 + s * (b2 - a2)
+        # n = -(R^T d): facing the hand, link frame
+        n0 = -(r[0] * d[0] + r[3] * d[1] + r[6] * d[2])
+        n1 = -(r[1] * d[0] + r[4] * d[1] + r[7] * d[2])
+        n2 = -(r[2] * d[0] + r[5] * d[1] + r[8] * d[2])
+        x0, x1, x2 = b0 - a0, b1 - a1, b2 - a2
+        L = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        if L > 1e-9:
+            u0, u1, u2 = x0 / L, x1 / L, x2 / L
+            nu = n0 * u0 + n1 * u1 + n2 * u2
+            q0, q1, q2 = n0 - nu * u0, n1 - nu * u1, n2 - nu * u2
+            if math.sqrt(q0 * q0 + q1 * q1 + q2 * q2) > 0.3:  # the hand comes from the side: cylinder part
+                n0, n1, n2 = q0, q1, q2
+            elif nu > 0:  # along the capsule axis: an end cap
+                c0, c1, c2 = b0, b1, b2
+            else:
+                c0, c1, c2 = a0, a1, a2
+        nn = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        n0, n1, n2 = n0 / nn, n1 / nn, n2 / nn
+        rad = geo[AP_RADIUS]
+        p0, p1, p2 = c0 + rad * n0, c1 + rad * n1, c2 + rad * n2
+    o = xpos[body]
+    for k in range(3):
+        pw = r[3 * k] * p0 + r[3 * k + 1] * p1 + r[3 * k + 2] * p2 + o[k]
+        nw = r[3 * k] * n0 + r[3 * k + 1] * n1 + r[3 * k + 2] * n2
+        last_hand[k] = pw + HAND_RADIUS * nw
+
+
+@nb.njit(cache=True)
+def place_hand_behind(touch, d, gap, placed, mocap_pos, hand_i, forearm_i, hand_pos, forearm_pos):
+    """:func:`place_hand` with the hand centre ``gap`` [m] behind ``touch`` along −``d`` (approach,
+    withdrawal): touch − d·gap, as numpy's ``touch - d * gap``."""
+    if gap != 0.0:
+        return place_hand(touch[0] - d[0] * gap, touch[1] - d[1] * gap, touch[2] - d[2] * gap, d, placed, mocap_pos,
+                          hand_i, forearm_i, hand_pos, forearm_pos)  # fmt: skip
+    return place_hand(touch[0], touch[1], touch[2], d, placed, mocap_pos, hand_i, forearm_i, hand_pos, forearm_pos)
+
+
 class ActiveContact:
     """Run-time state of one contact: its point and normal on the link and its current force."""
 
@@ -573,6 +635,8 @@ class VirtualHuman:
         self._last_dir_source: np.ndarray | None = None  # the array _last_visual_dir was copied from
         # views on MjData's arrays, taken once (each attribute access builds a new numpy view)
         self._xmat, self._mocap_pos, self._mocap_quat = arm.data.xmat, arm.data.mocap_pos, arm.data.mocap_quat
+        self._xpos = arm.data.xpos
+        self._approach_geo: dict[int, tuple[np.ndarray, ContactSpec]] = {}  # _approach_constants' cache
         self.load_checks: list[ContactCheck] = []
         self.geometry_problems: list[str] = []
         # load the compiled hand placement now (numba's cache), not in a real-time run's first push
@@ -580,6 +644,10 @@ class VirtualHuman:
         place_touching_hand(self._xmat, 0, z3, z3, self._parked_dir, np.zeros(3), scratch, np.zeros((1, 3)), -1, -1,
                             np.zeros(3), np.zeros(3))  # fmt: skip
         place_hand(0.0, 0.0, 0.0, self._parked_dir, scratch, np.zeros((1, 3)), -1, -1, np.zeros(3), np.zeros(3))
+        warm = np.zeros(AP_SIZE)
+        warm[AP_MODE] = APPROACH_FIXED
+        approach_touch(self._xmat, self._xpos, 0, warm, self._parked_dir, np.zeros(3))
+        place_hand_behind(z3, self._parked_dir, 0.1, scratch, np.zeros((1, 3)), -1, -1, np.zeros(3), np.zeros(3))
         place_touching_at(AddressTable((self._xmat, z3, self._parked_dir, np.zeros(3), scratch, np.zeros((1, 3)),
                                         np.zeros(3), np.zeros(3)), "f" * len(TOUCHING_ARRAYS)).table, z3, 0, -1, -1)
 
@@ -595,6 +663,7 @@ class VirtualHuman:
         self._last_visual_hand = None
         self._placed[:] = np.nan
         self._last_dir_source = None
+        self._approach_geo.clear()
         self.geometry_problems = []
         self.load_checks = []
         sc = self.scenario
@@ -633,11 +702,6 @@ class VirtualHuman:
         d = self.arm.data
         out[:] = d.xmat[b].reshape(3, 3) @ p_link + d.xpos[b]
         return out
-
-    def _touch_hand(self, link: int, point_world: np.ndarray, normal_link: np.ndarray) -> np.ndarray:
-        """Centre of the hand touching ``point_world`` with the link's current orientation."""
-        R = self.arm.data.xmat[self.arm.link_body_ids[link - 1]].reshape(3, 3)
-        return hand_centre(point_world, R @ normal_link)
 
     # -- per FRI period ------------------------------------------------------------------------
     def update(self, t: float) -> None:
@@ -678,9 +742,12 @@ class VirtualHuman:
         contacts = self.scenario.contacts
         nxt = contacts[self._next] if self._next < len(contacts) else None
         if nxt is not None and t >= nxt.t_start - nxt.approach_s:
-            pl, nl = self.contact_geometry(nxt)
-            touch = self._touch_hand(nxt.link, self._world(nxt.link, pl, np.zeros(3)), nl)
-            d = nxt.direction
+            if self._last_visual_hand is None:
+                self._last_visual_hand = np.zeros(3)
+            touch, d = self._last_visual_hand, nxt.direction
+            # the hand where it would touch at the link's pose now (one compiled call, not surface_geometry's numpy)
+            approach_touch(self._xmat, self._xpos, self.arm.link_body_ids[nxt.link - 1],
+                           self._approach_constants(nxt), d, touch)  # fmt: skip
             frac = (nxt.t_start - t) / nxt.approach_s if nxt.approach_s > 0 else 0.0
             gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
         elif self._last_visual_hand is not None:
@@ -700,7 +767,32 @@ class VirtualHuman:
         if d is not self._last_visual_dir and d is not self._last_dir_source:  # a new direction: keep a copy
             self._last_visual_dir = d.copy()
             self._last_dir_source = d
-        self._set_mocap(touch - d * gap if gap else touch, d)
+        moved = place_hand_behind(touch, d, gap, self._placed, self._mocap_pos, self._hand_mocap, self._forearm_mocap,
+                                  self.hand_pos, self.forearm_pos)  # fmt: skip
+        if moved == PLACED_NEW_DIRECTION:
+            self._orient(d)
+
+    def _approach_constants(self, spec: ContactSpec) -> np.ndarray:
+        """:func:`approach_touch`'s constants for ``spec`` (:data:`AP_SIZE`), built on its first approach
+        period and kept until the scenario is reset."""
+        geo = self._approach_geo.get(id(spec))
+        if geo is not None and geo[1] is spec:
+            return geo[0]
+        out = np.zeros(AP_SIZE)
+        if spec.point_link is not None:  # independent of the pose (surface_geometry checks the point once)
+            pl, nl = surface_geometry(self.params, spec, np.eye(3))
+            out[AP_MODE] = APPROACH_FIXED
+            out[AP_POINT : AP_POINT + 3], out[AP_NORMAL : AP_NORMAL + 3] = pl, nl
+        else:
+            caps = [c for c in self.params.capsules if c.link == spec.link]
+            if not caps:
+                raise ValueError(f"link {spec.link} has no surface capsule")
+            cap = caps[min(spec.capsule, len(caps) - 1)]
+            out[AP_MODE] = APPROACH_CAPSULE
+            out[AP_A : AP_A + 3], out[AP_B : AP_B + 3] = cap.a, cap.b
+            out[AP_RADIUS], out[AP_S] = cap.radius, spec.s
+        self._approach_geo[id(spec)] = (out, spec)
+        return out
 
     def _place_touching(self, a: ActiveContact) -> None:
         """The hand on contact ``a`` (hand_centre(point, R n) with the link's rotation R now), the
