@@ -3,7 +3,7 @@
 Both take the period's targets from :class:`anycontact.hal.sim.torque_loop.KrcTorqueControl`, apply
 the virtual human's forces at ``human_rate_hz`` and leave the MuJoCo state of
 :class:`anycontact.hal.sim.physics.ElasticArm` (``qpos``, ``qvel``, ``qfrc_applied``, ``xfrc_applied``
-and the kinematics in ``mj_data``) as the period's end, so everything that reads the arm —
+and the link bodies' kinematics in ``mj_data``) as the period's end, so everything that reads the arm —
 measurement, ground truth, the human's geometry, a depth camera — cannot tell them apart:
 
 * :class:`ReferenceIntegrator` (``EmulatorConfig.integrator = "reference"``): the original
@@ -13,7 +13,12 @@ measurement, ground truth, the human's geometry, a depth camera — cannot tell 
 * :class:`CompiledIntegrator` (default, ``"compiled"``): :func:`anycontact.hal.sim.period_kernel.run_period`,
   the same equations in one numba call per period (about 20x cheaper). The MuJoCo model still
   defines the arm: its rotor inertias and friction-constraint constants are read from it.
-  Agreement with the reference: tests/test_sim_fast_path.py.
+  Agreement with the reference: tests/test_sim_fast_path.py. Of ``mj_data``'s kinematics it keeps
+  what the emulator reads, the link bodies' ``xmat``/``xpos`` (written by run_period, equal to
+  ``mj_kinematics``' to ~1e-15), and calls no ``mj_kinematics`` per period (~20 µs right after a
+  real-time sleep): the other kinematic fields (rotor and mocap bodies, ``xquat``, ``xipos``, geoms,
+  sites) stay as of the last :meth:`ElasticArm.set_state`; call ``mujoco.mj_kinematics`` on a copy
+  of the state to read those (as the ground truth and the depth camera do with their own ``MjData``).
 """
 
 from __future__ import annotations
@@ -116,7 +121,7 @@ class CompiledIntegrator:
         self.xfrc = d.xfrc_applied
         self.qpos_prev = np.zeros(2 * n)
         self.qvel_prev = np.zeros(2 * n)
-        self._qpos_end = np.zeros(2 * n)
+        self.xmat, self.xpos = d.xmat, d.xpos  # the link bodies' rows are written by run_period
         self.hc = np.zeros((MAX_CONTACTS, pk.HC_COLS))
         self.hout = np.zeros((MAX_CONTACTS, 6))
         self.ws = pk.Workspace(n)
@@ -126,7 +131,6 @@ class CompiledIntegrator:
         # load the compiled period now (numba's cache: 0.1-0.3 s on this machine kind), not in the first
         # period of a real-time run; with no ticks it only sets arm.tau_J from the current state
         pk.run_period_at(self._table_for(0), 0.0, 0, pk.LAW_JOINT, False, False, False)
-        self.qpos[:] = self._qpos_end
 
     @staticmethod
     def _friction_constants(arm: ElasticArm) -> tuple[np.ndarray, float, np.ndarray]:
@@ -172,11 +176,8 @@ class CompiledIntegrator:
         # the switches as plain scalars (the kernel stores them): no numpy item writes per period
         # the active contacts' point_world / force_world are views on hout's rows (_load_contacts): the
         # kernel's contact points and forces reach them without a copy
+        # run_period also writes the link bodies' xmat/xpos as after mj_step (those of the last step's start)
         pk.run_period_at(self._table_for(nc), t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0)
-        # mj_data's kinematics as after mj_step: those of the last step's start (run_period left
-        # qpos at it and the period's end in _qpos_end)
-        mujoco.mj_kinematics(arm.model, arm.data)
-        self.qpos[:] = self._qpos_end
 
     def _table_for(self, nc: int) -> np.ndarray:
         """run_period_at's address table for ``nc`` contacts (built on first use, then reused)."""
@@ -194,7 +195,7 @@ class CompiledIntegrator:
             self.chain, self.chain_nom, self.rot, self.sc, self.flags, self.frictionloss, self.qpos, self.qvel,
             self.qpos_prev, self.qvel_prev, self.tau_m, ctrl.y, self.xfrc, ctrl.joint_targets, ctrl.cart_targets,
             ctrl.null_targets, self.hc[:nc], self.hout[:nc], arm.clamp_q, ws.buf, arm.tau_J, arm.sensor_bias,
-            self._qpos_end,
+            self.xmat, self.xpos,
         )  # fmt: skip
 
     def _release_contacts(self, keep: list) -> None:

@@ -270,16 +270,17 @@ def physics_step(chain, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev, qve
 @nb.njit(cache=True)
 def run_period(
     t0, n_ticks, law, braked, clamped, contact, chain, chain_nom, rot, sc, flags, frictionloss, qpos, qvel, qpos_prev,
-    qvel_prev, tau_m, y, xfrc, jt, ct, nt, hc, hout, clamp_q, ws_buf, tau_J, sensor_bias, qpos_end,
+    qvel_prev, tau_m, y, xfrc, jt, ct, nt, hc, hout, clamp_q, ws_buf, tau_J, sensor_bias, xmat, xpos,
 ):  # fmt: skip
     """All ``n_ticks`` ticks of one FRI period from KRC time ``t0`` [s] (module docstring) with the
     period's law (LAW_*), brake, clamp and human-contact switches (stored into ``flags``) and the
     torque sensors' bias ``sensor_bias`` [Nm] (into ``rot``). State arrays are updated in place;
     ``tau_J`` gets the true joint torques K(θ − q) + D(θ̇ − q̇) [Nm] at the period's end
-    (:meth:`anycontact.hal.sim.physics.ElasticArm.update_tau_J`, the same arithmetic). On return
-    ``qpos_end`` holds the period's final positions and ``qpos`` the last step's start (``qpos_prev``),
-    so that the caller can compute MuJoCo's kinematics of that state (what ``mj_data`` holds after
-    ``mj_step``) before it puts ``qpos_end`` back.
+    (:meth:`anycontact.hal.sim.physics.ElasticArm.update_tau_J`, the same arithmetic). ``xmat`` and
+    ``xpos`` (``mj_data``'s, (nbody, 9) row-major and (nbody, 3)) get the link bodies' rotations and
+    origins at the last physics step's start (``qpos_prev``): what ``mj_step`` leaves in ``mj_data``
+    (the kernel's forward kinematics on MuJoCo's compiled geometry, equal to ``mj_kinematics`` to
+    ~1e-15), so that no ``mj_kinematics`` call is needed per period; a period of no ticks writes none.
 
     ``chain`` is the physics (MuJoCo's compiled model), ``chain_nom`` the KRC's nominal model (the
     parameter file): the Cartesian law uses all of it, the joint law its masses for g_nom, on the
@@ -320,30 +321,35 @@ def run_period(
                          clamp_q, wsp, v)  # fmt: skip
     for i in range(n):
         tau_J[i] = rot[i, RT_K] * (qpos[n + i] - qpos[i]) + rot[i, RT_D] * (qvel[n + i] - qvel[i])
-    for j in range(2 * n):
-        qpos_end[j] = qpos[j]
-        qpos[j] = qpos_prev[j]
+    if n_ticks > 0:  # R, o: the physics' kinematics at the last step's start (computed before that step)
+        b0 = flags[FL_BODY0]
+        for i in range(n):
+            for r in range(3):
+                xpos[b0 + i, r] = o[i, r]
+                for k in range(3):
+                    xmat[b0 + i, 3 * r + k] = R[i, r, k]
 
 
 #: the arrays of :func:`run_period` that their owners never rebind, in the order of the address table
 #: :func:`run_period_at` reads (:mod:`anycontact.common.array_table`; CompiledIntegrator builds one per
 #: contact count, since ``hc`` and ``hout`` are passed as their first ``nc`` rows)
 _PERIOD_NAMES = ("chain chain_nom rot sc flags frictionloss qpos qvel qpos_prev qvel_prev tau_m y xfrc jt ct nt hc "
-                 "hout clamp_q ws_buf tau_J sensor_bias qpos_end")
+                 "hout clamp_q ws_buf tau_J sensor_bias xmat xpos")
 PERIOD_ARRAYS = tuple(_PERIOD_NAMES.split())
 #: how :func:`run_period_at` reads each of :data:`PERIOD_ARRAYS` (AddressTable layout codes: all float64
 #: C-contiguous but the int64 ``flags``)
-PERIOD_LAYOUT = "ffffi" + "f" * 18
+PERIOD_LAYOUT = "ffffi" + "f" * 19
 
 
 @nb.njit(cache=True)
 def run_period_at(tab, t0, n_ticks, law, braked, clamped, contact):
-    """:func:`run_period` with its 23 arrays read from the address table ``tab`` (:data:`PERIOD_ARRAYS`):
-    one array argument instead of 23, because after each real-time sleep numba's per-argument type
+    """:func:`run_period` with its 24 arrays read from the address table ``tab`` (:data:`PERIOD_ARRAYS`):
+    one array argument instead of 24, because after each real-time sleep numba's per-argument type
     dispatch costs ~1 µs per array (:mod:`anycontact.common.array_table`). Same arithmetic, same
     results."""
     run_period(t0, n_ticks, law, braked, clamped, contact, at.f64_2d(tab, 0), at.f64_2d(tab, 1), at.f64_2d(tab, 2),
                at.f64_1d(tab, 3), at.i64_1d(tab, 4), at.f64_1d(tab, 5), at.f64_1d(tab, 6), at.f64_1d(tab, 7),
                at.f64_1d(tab, 8), at.f64_1d(tab, 9), at.f64_1d(tab, 10), at.f64_1d(tab, 11), at.f64_2d(tab, 12),
                at.f64_2d(tab, 13), at.f64_1d(tab, 14), at.f64_2d(tab, 15), at.f64_2d(tab, 16), at.f64_2d(tab, 17),
-               at.f64_1d(tab, 18), at.f64_1d(tab, 19), at.f64_1d(tab, 20), at.f64_1d(tab, 21), at.f64_1d(tab, 22))
+               at.f64_1d(tab, 18), at.f64_1d(tab, 19), at.f64_1d(tab, 20), at.f64_1d(tab, 21), at.f64_2d(tab, 22),
+               at.f64_2d(tab, 23))
