@@ -38,7 +38,13 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   the hand on a contact 23.8 -> 18.1 µs after a sleep, measured on alternate periods of one run;
   enum members the KRL program compares with every period looked up once: 13.1 -> 9.8 µs), and a
   kernel with many array arguments can cost more than the Python it replaces (a compiled FRI
-  statistics with 13 was slower after a sleep than the Python one).
+  statistics with 13 was slower after a sleep than the Python one). The compiled period writes the
+  link bodies' kinematics itself instead of a ``mj_kinematics`` call and a qpos copy per period (on
+  alternate periods of one run, host 0.23 s, load 13-15: 324 -> 297 µs p50 per period), and the
+  virtual hand's approach is one compiled call instead of numpy's surface geometry (approach periods
+  503 -> 321 µs p50, withdrawal 354 -> 305 µs, host 0.21 s, load 12; 0.5 s of every push). Writing
+  the answer straight into the emulator's command (one Command copy less) measured 2-4 µs, within
+  the noise, and was left out.
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
