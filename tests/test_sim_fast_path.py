@@ -242,3 +242,26 @@ def test_table_calls_equal_the_argument_calls(monkeypatch):
         assert tables or (calls.count("run_period"), calls.count("period_end")) == (600, 600)
     assert np.abs(runs[0][-1, :7] - runs[0][0, :7]).max() > 1e-3  # something moved
     assert np.array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("loop_hz", [None, 2000.0])
+def test_compiled_period_leaves_mujocos_link_kinematics_in_mj_data(loop_hz):
+    """After every compiled period mj_data's link-body xmat/xpos (written by run_period, no mj_kinematics
+    call) are what mj_kinematics gives at the last physics step's start, as after mj_step; over a push."""
+    emu = LwrEmulator(EmulatorConfig(scenario="paper_impedance_pushes", seed=2, torque_loop_hz=loop_hz))
+    arm, it = emu.arm, emu.integrator
+    ids = arm.link_body_ids
+    ref = mujoco.MjData(arm.model)
+    hold = ImpedanceHold()
+    m = emu.measurement
+    worst = 0.0
+    for k in range(480):  # the first push starts at 2 s
+        m = emu.step(hold.answer(m), 2e-4)
+        if k % 4 == 0 or k > 400:
+            ref.qpos[:] = it.qpos_prev
+            mujoco.mj_kinematics(arm.model, ref)
+            worst = max(worst, np.abs(arm.data.xmat[ids] - ref.xmat[ids]).max(),
+                        np.abs(arm.data.xpos[ids] - ref.xpos[ids]).max())
+    assert emu.human.active and m.state == FriState.CMD
+    assert np.abs(it.qpos_prev - arm.data.qpos).max() > 0.0  # qpos holds the period's end, not the step's start
+    assert worst < 1e-13
