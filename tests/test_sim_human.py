@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 from test_sim_physics import enter_command_mode, run, torque_mode
@@ -14,10 +15,13 @@ from anycontact.hal.sim.human import (
     ContactSpec,
     Scenario,
     ScenarioGeometryError,
+    approach_touch,
     available_scenarios,
     check_scenario,
+    hand_centre,
     link_poses_at,
     load_scenario,
+    surface_geometry,
 )
 
 T = 0.005
@@ -281,10 +285,6 @@ def test_other_geometry_faults_are_named(params):
 def test_compiled_approach_placement_equals_the_python_geometry(params):
     """The hand's approach position (compiled approach_touch) is surface_geometry + hand_centre at the
     link's pose now, for side pushes, pushes along a capsule axis (end caps) and a fixed point_link."""
-    import mujoco
-
-    from anycontact.hal.sim.human import approach_touch, hand_centre, surface_geometry
-
     emu = LwrEmulator(EmulatorConfig(scenario=None), params)
     arm, hu = emu.arm, emu.human
     rng = np.random.default_rng(3)
