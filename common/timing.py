@@ -7,6 +7,7 @@ All values are nanoseconds unless stated otherwise.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -152,3 +153,70 @@ class DeadlineCounter:
 
 def fmt_us(ns: float | None) -> str:
     return "-" if ns is None else f"{ns / 1e3:8.1f}"
+
+
+#: upper bin edges [µs] of :class:`SpanClock`'s histograms (finer where the targets are: 50/100 µs)
+SPAN_EDGES_US: tuple[int, ...] = (5, 10, 15, 20, 25, 30, 35, 40, 45, 50, 55, 60, 70, 80, 90, 100, 125, 150, 175,
+                                  200, 250, 300, 400, 500, 750, 1000, 2000, 5000)
+
+
+class SpanClock:
+    """Wall and thread-CPU time of one per-cycle span of a service (e.g. its subscription callback:
+    decode, step, encode, put), as since-start histogram counts that travel in the service's status
+    counters (``span.<name>.<wall|cpu>.<edge µs>``, the last bin ``.inf``; plus ``.n``).
+
+    Wall time (``time.monotonic_ns``) ≫ CPU time (``time.thread_time_ns``) inside the span means the
+    thread was preempted or waited; CPU time alone above its back-to-back figure means the cycle
+    itself got slower (cold caches, a slower clock). A reader takes two status samples and
+    differences the counts (:func:`span_stats`): exact bin counts over any window, at O(1) per cycle
+    (two clock reads and a bisection each end)."""
+
+    def __init__(self, name: str) -> None:
+        if not name or "." in name:
+            raise ValueError(f"span name {name!r}: non-empty, without '.' (it is a counter-name field)")
+        self.name = name
+        self.wall = [0] * (len(SPAN_EDGES_US) + 1)
+        self.cpu = [0] * (len(SPAN_EDGES_US) + 1)
+        self._edges_ns = [e * 1000 for e in SPAN_EDGES_US]
+
+    def add(self, wall_ns: int, cpu_ns: int) -> None:
+        """One span of ``wall_ns`` [ns] wall time and ``cpu_ns`` [ns] of the thread's CPU time."""
+        self.wall[bisect.bisect_left(self._edges_ns, wall_ns)] += 1
+        self.cpu[bisect.bisect_left(self._edges_ns, cpu_ns)] += 1
+
+    def counters(self) -> dict[str, int]:
+        out = {f"span.{self.name}.n": sum(self.wall)}
+        for kind, counts in (("wall", self.wall), ("cpu", self.cpu)):
+            for edge, c in zip((*SPAN_EDGES_US, "inf"), counts, strict=True):
+                if c:
+                    out[f"span.{self.name}.{kind}.{edge}"] = c
+        return out
+
+
+def span_stats(before: dict[str, int], after: dict[str, int]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per span and kind (wall/cpu): n, p50, p99 [µs] between two status counter samples of one
+    service (:meth:`SpanClock.counters`); a percentile is interpolated linearly inside its bin
+    (exact to the bin's width), one in the last bin is reported as its lower edge."""
+    names = {k.split(".")[1] for k in after if k.startswith("span.") and k.count(".") == 2}
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    lows = (0, *SPAN_EDGES_US)
+    for name in sorted(names):
+        out[name] = {}
+        for kind in ("wall", "cpu"):
+            counts = [after.get(f"span.{name}.{kind}.{e}", 0) - before.get(f"span.{name}.{kind}.{e}", 0)
+                      for e in (*SPAN_EDGES_US, "inf")]
+            n = sum(counts)
+            if n <= 0:
+                continue
+            stats: dict[str, float] = {"n": n}
+            for p in (50.0, 99.0):
+                target, acc = p / 100.0 * n, 0
+                for i, c in enumerate(counts):
+                    if c and acc + c >= target:
+                        lo = lows[i]
+                        hi = SPAN_EDGES_US[i] if i < len(SPAN_EDGES_US) else lo
+                        stats[f"p{p:g}"] = lo + (hi - lo) * (target - acc) / c
+                        break
+                    acc += c
+            out[name][kind] = stats
+    return out

@@ -49,6 +49,7 @@ from anycontact.common import messages as m
 from anycontact.common import rt
 from anycontact.common.fabric_auth import FabricAuth, FabricKeyError, authenticated, key_path
 from anycontact.common.profile import Profile, ServiceSpec, load_profile, service_config
+from anycontact.common.timing import SpanClock
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, ZenohSettings, peer_settings
 
@@ -151,6 +152,7 @@ class Service:
         self.auth: FabricAuth | None = None  # the session's run key (None: auth = "off")
         self._queries: dict[str, int] = {"query_oversized": 0, "query_unauthenticated": 0}
         self._dropped_logged: dict[str, int] = {}
+        self._spans: dict[str, SpanClock] = {}
 
     # ---------------------------------------------------------------- for subclasses
     def setup(self) -> None:
@@ -181,8 +183,12 @@ class Service:
         return self.zs.publisher(key_expr)
 
     def subscribe(self, key_expr: str, msg_type: type[M], on_msg: Callable[[M], None],
-                  max_bytes: int | None = None) -> m.Decoder[M]:
+                  max_bytes: int | None = None, span: str | None = None) -> m.Decoder[M]:
         """Subscribe with decoding: ``on_msg`` gets only valid messages; failures are counted.
+
+        ``span``: time every callback (tag check, decode, ``on_msg`` with its encode and put) in wall
+        and thread-CPU time into the :class:`~anycontact.common.timing.SpanClock` of that name,
+        reported in the status counters (``span.<name>.*``; :meth:`span`).
 
         Before decoding (see the module docstring): payloads above ``max_bytes`` (default: the
         type's bound) are dropped, and on an authenticated stream so is every sample without a
@@ -212,8 +218,27 @@ class Service:
                 if counters["callback_errors"] <= 5:
                     log.error("callback on %s failed:\n%s", key_expr, traceback.format_exc())
 
-        self._subs.append(self.zs.subscriber(key_expr, callback))
+        if span is None:
+            self._subs.append(self.zs.subscriber(key_expr, callback))
+            return dec
+        clock = self.span(span)
+        add, wall_now, cpu_now = clock.add, time.monotonic_ns, time.thread_time_ns
+
+        def timed(sample: Any) -> None:
+            t0, c0 = wall_now(), cpu_now()
+            callback(sample)
+            add(wall_now() - t0, cpu_now() - c0)
+
+        self._subs.append(self.zs.subscriber(key_expr, timed))
         return dec
+
+    def span(self, name: str) -> SpanClock:
+        """The service's :class:`SpanClock` ``name`` (created on first use; its counts go out with
+        every status message)."""
+        clock = self._spans.get(name)
+        if clock is None:
+            clock = self._spans[name] = SpanClock(name)
+        return clock
 
     def queryable(self, key_expr: str, on_query: Callable[[Any], None], max_bytes: int = 16384) -> Any:
         """Declare a queryable whose handler sees only queries it may act on: a payload above
@@ -275,6 +300,8 @@ class Service:
             counters["ready"] = int(self.is_ready())
         with contextlib.suppress(Exception):
             counters.update(self.extra_counters())
+        for clock in list(self._spans.values()):
+            counters.update(clock.counters())
         st = m.ServiceStatus(
             robot=self.ctx.robot,
             name=self.name,

@@ -17,7 +17,15 @@ from anycontact.common.config import ConfigError
 from anycontact.common.control.command_guard import CommandGuard
 from anycontact.common.estimation.velocity import VelocityFilter
 from anycontact.common.profile import load_profile, parse_profile
-from anycontact.common.timing import DeadlineCounter, LatencySeries, exact_stats, hop_latencies
+from anycontact.common.timing import (
+    SPAN_EDGES_US,
+    DeadlineCounter,
+    LatencySeries,
+    SpanClock,
+    exact_stats,
+    hop_latencies,
+    span_stats,
+)
 from anycontact.launcher.supervisor import resolve_free_ports, start_order
 from anycontact.services.robot.service import CommandSlot
 
@@ -236,6 +244,32 @@ def test_latency_series_percentiles_match_numpy() -> None:
         exact = np.percentile(x, p)
         assert exact * 0.99 <= tot[f"p{p:g}"] <= exact * 1.05  # histogram: upper bin edge, 3.7 % bins
     assert tot["max"] == x.max() and exact_stats(x)["n"] == 20_000
+
+
+def test_span_clock_window_between_two_status_samples_matches_numpy_within_a_bin() -> None:
+    """A span's wall and CPU percentiles over the cycles between two status snapshots (the counts
+    differenced) are those of exactly those cycles, to within the bin they fall in; what came
+    before the first snapshot does not count."""
+    rng = np.random.default_rng(1)
+    clock = SpanClock("estimator")
+    for v in rng.uniform(500e3, 900e3, size=3000):  # before the window: 0.5-0.9 ms, must not count
+        clock.add(int(v), int(v))
+    before = clock.counters()
+    wall = rng.lognormal(np.log(40e3), 0.3, size=5000)  # ns
+    cpu = wall * 0.5
+    for w, c in zip(wall, cpu, strict=True):
+        clock.add(int(w), int(c))
+    after = clock.counters()
+    assert all(len(k) <= 64 for k in after) and after["span.estimator.n"] == 8000
+    st = span_stats(before, after)["estimator"]
+    assert st["wall"]["n"] == st["cpu"]["n"] == 5000
+    edges = (0, *SPAN_EDGES_US)
+    for kind, x in (("wall", wall), ("cpu", cpu)):
+        for p in (50.0, 99.0):
+            exact = np.percentile(x, p) / 1e3  # µs
+            i = int(np.searchsorted(SPAN_EDGES_US, exact))
+            assert edges[i] <= st[kind][f"p{p:g}"] <= SPAN_EDGES_US[i], (kind, p, exact, st[kind])
+    assert st["cpu"]["p50"] < st["wall"]["p50"]
 
 
 def test_hop_latencies_and_deadline_counter() -> None:

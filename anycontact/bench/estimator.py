@@ -76,9 +76,10 @@ def record(cycles: int, period_s: float, robot: str = "lwr4") -> list[tuple]:
 
 
 def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4",
-        idle_s: float = 0.0) -> tuple[np.ndarray, int]:
-    """Time each cycle of ``rows``; ``idle_s`` > 0: sleep that long before each (as a service waits
-    for its next state), so the figure includes what an idle gap costs the caches."""
+        idle_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
+    """Time each cycle of ``rows``: wall and thread-CPU ns per cycle (wall ≫ CPU: the thread was
+    preempted). ``idle_s`` > 0: sleep that long before each (as a service waits for its next state),
+    so the figure includes what an idle gap costs the caches."""
     import time
 
     params = load_robot_params(robot)
@@ -87,6 +88,8 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
     writer = EstimateWriter(est)
     q, qd, tau = np.zeros(params.n), np.zeros(params.n), np.zeros(params.n)
     times = np.zeros(len(rows))
+    cpu = np.zeros(len(rows))
+    cpu_now = time.thread_time_ns
     detected = 0
     gc.collect()
     gc.freeze()  # as the service after its setup (common.rt.quiet_gc)
@@ -95,6 +98,7 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
             est.set_contact_points(points)
         if idle_s:
             time.sleep(idle_s)
+        c0 = cpu_now()
         if service_path:
             t0 = time.perf_counter_ns()
             st = dec.decode(payload)
@@ -108,9 +112,10 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
             t0 = time.perf_counter_ns()
             out = est.step(t, stamp, q_i, qd_i, tau_i)
         times[i] = time.perf_counter_ns() - t0
+        cpu[i] = cpu_now() - c0
         detected += bool(out.detected)
     gc.unfreeze()
-    return times, detected
+    return times, cpu, detected
 
 
 def main(argv: list[str]) -> int:
@@ -144,12 +149,14 @@ def main(argv: list[str]) -> int:
     rows = record(args.cycles, args.period, args.robot)
     results = {}
     for name, service in (("step", False), ("service_path", True)):
-        times, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3)
+        times, cpu, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3)
         stats = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(times[5:]).items()}  # µs
+        stats["cpu"] = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(cpu[5:]).items()}
         stats["detected_cycles"] = detected
         results[name] = stats
         print(f"estimator {name:<13} p50 {stats['p50']:7.1f} µs  p99 {stats['p99']:7.1f}  p99.9 {stats['p99.9']:7.1f}"
-              f"  max {stats['max']:7.1f}  ({stats['n']} cycles, contact detected in {detected})", flush=True)
+              f"  max {stats['max']:7.1f}  ({stats['n']} cycles, contact detected in {detected}); thread CPU p50 "
+              f"{stats['cpu']['p50']:.1f} p99 {stats['cpu']['p99']:.1f}", flush=True)
     sp = results["service_path"]
     verdict = {"target_p50_us": 50.0, "target_p99_us": 100.0,
                "met": bool(sp["p50"] <= 50.0 and sp["p99"] <= 100.0)}

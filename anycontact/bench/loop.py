@@ -51,7 +51,7 @@ from anycontact.common import messages as m
 from anycontact.common import rt
 from anycontact.common.paths import child_cwd
 from anycontact.common.profile import load_profile
-from anycontact.common.timing import HOPS, exact_stats
+from anycontact.common.timing import HOPS, exact_stats, span_stats
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, peer_settings
 
@@ -309,6 +309,14 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         if t is not None and recording.is_set():
             items.append(t)
 
+    status: dict[str, dict[str, int]] = {}  # service -> its latest status counters
+    dec_status = m.Decoder(m.ServiceStatus)
+
+    def on_status(sample: Any) -> None:
+        st = dec_status.decode_sample(sample)
+        if st is not None:
+            status[st.name] = dict(st.counters)
+
     try:
         resolved = run_dir / "profile.json"
         end = time.monotonic() + 60
@@ -320,6 +328,7 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         zs = ZenohSession(peer_settings(router), handle_signals=False)
         zs.open()
         zs.subscriber(Topics(robot).timing, on_timing)
+        zs.subscriber(Topics(robot).all_status, on_status)
         last: list[m.CycleTiming] = []
         zs.subscriber(Topics(robot).timing, lambda s: last.append(dec.decode_sample(s)) if len(last) < 10**6 else None)
         end = time.monotonic() + 120
@@ -335,11 +344,15 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         last.clear()
         time.sleep(1.0)
         ticks0, t0 = cpu_ticks(proc.pid), time.monotonic()
+        status0 = {k: dict(v) for k, v in status.items()}
         recording.set()
         time.sleep(seconds)
         recording.clear()
         cpu = cpu_percent(ticks0, cpu_ticks(proc.pid), time.monotonic() - t0)
-        return {**analyse(list(items), period_s), "cpu_percent": cpu}
+        spans: dict[str, Any] = {}
+        for name, after in sorted(status.items()):
+            spans.update(span_stats(status0.get(name, {}), after))
+        return {**analyse(list(items), period_s), "cpu_percent": cpu, "spans_us": spans}
     finally:
         if zs is not None:
             zs.close()
@@ -469,6 +482,11 @@ def main(argv: list[str]) -> int:
                 print("    compute p50/p99 us: " + "  ".join(
                     f"{h} {hops[h]['p50']:.0f}/{hops[h]['p99']:.0f}"
                     for h in ("robot.publish", "estimator", "controller", "robot.send") if h in hops), flush=True)
+                if r.get("spans_us"):
+                    print("    callback wall | thread CPU p50/p99 us: " + "  ".join(
+                        f"{h} {v['wall']['p50']:.0f}/{v['wall']['p99']:.0f} | "
+                        f"{v['cpu']['p50']:.0f}/{v['cpu']['p99']:.0f}"
+                        for h, v in r["spans_us"].items() if "wall" in v and "cpu" in v), flush=True)
                 if r.get("cpu_percent"):
                     print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
                           flush=True)

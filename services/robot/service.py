@@ -85,6 +85,8 @@ class RobotService(Service):
         self._q_now = np.zeros(self.params.n)  # this cycle's q and qd, for a command sent from the callback
         self._qd_now = np.zeros(self.params.n)
         self._mirror = np.zeros(self.params.n)
+        #: wall and thread-CPU time of measurement -> state published (status ``span.robot_publish.*``)
+        self._publish_span = self.span("robot_publish")
         self.backend = backend
         self.producer_alive = False
         self.seq = 0
@@ -106,7 +108,7 @@ class RobotService(Service):
         self.pub_timing = self.publisher(t.timing)
         # from inside the cycle: never block (DROP), unlike the sim bridge's ground truth (BLOCK)
         self.pub_gt = self.zs.publisher(t.ground_truth, QOS_TELEMETRY) if self.gt_every > 0 else None
-        self.subscribe(t.command(self.producer), m.TorqueCommand, self.slot.offer)
+        self.subscribe(t.command(self.producer), m.TorqueCommand, self.slot.offer, span="robot_command")
         self._live_sub = self.zs.liveliness_subscriber(t.alive(self.producer), self._on_liveliness, history=True)
         if self.backend is None:
             self.backend = make_backend(self.cfg.backend, self.period_s, self.ctx.profile.robot_params)
@@ -186,7 +188,8 @@ class RobotService(Service):
 
     def cycle(self, meas: Measurement, stopping: bool = False) -> None:
         """One robot cycle (see the module docstring). ``meas`` is the backend's reused object."""
-        t_meas = meas.recv_ns or time.monotonic_ns()
+        w0, c0 = time.monotonic_ns(), time.thread_time_ns()
+        t_meas = meas.recv_ns or w0
         self.seq += 1
         self.cycles += 1
         q = meas.msr_jnt_pos
@@ -205,6 +208,7 @@ class RobotService(Service):
         stamps.meas_recv = t_meas
         stamps.state_pub = time.monotonic_ns()
         self.pub_state.put(m.encode(st))
+        self._publish_span.add(time.monotonic_ns() - w0, time.thread_time_ns() - c0)
         cmd_msg, t_cmd_recv, t_sent = self.slot.take(deadline)
         reason, level = self._compose(meas, cmd_msg, t_sent, commanding, stopping, strategy)
         if not t_sent:
