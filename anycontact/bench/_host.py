@@ -28,6 +28,19 @@ IDLE_HELP = ("sleep this long [ms] before each timed cycle, as a service waits f
              "services see inside the full profile (e.g. 4.5 at a 5 ms period)")
 
 
+IDLE_SPIN_HELP = ("with --idle-ms: wait by spinning on the clock instead of sleeping, so the thread keeps its core and "
+                  "nothing else runs on it. On the project's KVM host (load ~6-10) the cycle after a 4.5 ms spin "
+                  "costs about as much as after a 4.5 ms sleep (~130-160 vs ~35 us back to back): the loss grows "
+                  "with the gap's length, not with who ran in it")
+
+
+def spin_wait(seconds: float) -> None:
+    """Busy-wait ``seconds`` on ``perf_counter`` (keeps the core; a measurement aid, never in a service)."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
 def per_call_us(fn: Any, calls: int, batch: int = 1000) -> dict[str, float]:
     """µs per call of ``fn()`` over ``calls`` calls timed in batches of ``batch``: the mean, the
     median batch and the worst batch (what a short stall does to one batch shows in the worst)."""

@@ -34,7 +34,7 @@ import msgspec
 import numpy as np
 
 from anycontact.bench import add_period, add_robot, add_rt_priority, write_report
-from anycontact.bench._host import IDLE_HELP, describe, line
+from anycontact.bench._host import IDLE_HELP, IDLE_SPIN_HELP, describe, line
 from anycontact.common import messages as m
 from anycontact.common.cli_help import parser as cli_parser
 from anycontact.common.estimation.estimator import ContactEstimator, ContactPoint
@@ -76,11 +76,15 @@ def record(cycles: int, period_s: float, robot: str = "lwr4") -> list[tuple]:
 
 
 def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lwr4",
-        idle_s: float = 0.0) -> tuple[np.ndarray, np.ndarray, int]:
+        idle_s: float = 0.0, idle_spin: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
     """Time each cycle of ``rows``: wall and thread-CPU ns per cycle (wall ≫ CPU: the thread was
     preempted). ``idle_s`` > 0: sleep that long before each (as a service waits for its next state),
-    so the figure includes what an idle gap costs the caches."""
+    so the figure includes what an idle gap costs the caches (``idle_spin``: spin instead of sleep)."""
     import time
+
+    from anycontact.bench._host import spin_wait
+
+    wait = spin_wait if idle_spin else time.sleep
 
     params = load_robot_params(robot)
     est = ContactEstimator(params, period_s=period_s)
@@ -97,7 +101,7 @@ def run(rows: list[tuple], service_path: bool, period_s: float, robot: str = "lw
         if points is not None:
             est.set_contact_points(points)
         if idle_s:
-            time.sleep(idle_s)
+            wait(idle_s)
         c0 = cpu_now()
         if service_path:
             t0 = time.perf_counter_ns()
@@ -131,6 +135,7 @@ def main(argv: list[str]) -> int:
                     help="with --accuracy: the case generator's seeds (default 1 2; fresh seeds = fresh cases)")
     add_robot(ap)
     ap.add_argument("--idle-ms", type=float, default=0.0, help=IDLE_HELP)
+    ap.add_argument("--idle-spin", action="store_true", help=IDLE_SPIN_HELP)
     args = ap.parse_args(argv)
     if args.cycles < 10:
         ap.error("--cycles must be >= 10")
@@ -149,7 +154,7 @@ def main(argv: list[str]) -> int:
     rows = record(args.cycles, args.period, args.robot)
     results = {}
     for name, service in (("step", False), ("service_path", True)):
-        times, cpu, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3)
+        times, cpu, detected = run(rows, service, args.period, args.robot, args.idle_ms / 1e3, args.idle_spin)
         stats = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(times[5:]).items()}  # µs
         stats["cpu"] = {k: (v / 1e3 if k not in ("n",) else v) for k, v in exact_stats(cpu[5:]).items()}
         stats["detected_cycles"] = detected
@@ -162,7 +167,7 @@ def main(argv: list[str]) -> int:
                "met": bool(sp["p50"] <= 50.0 and sp["p99"] <= 100.0)}
     print(f"service path vs target p50 <= 50 / p99 <= 100 us: {'met' if verdict['met'] else 'NOT met'}")
     report = {"benchmark": "estimator", "robot": args.robot, "unit": "microseconds per robot cycle",
-              "cycles": args.cycles, "idle_ms": args.idle_ms,
+              "cycles": args.cycles, "idle_ms": args.idle_ms, "idle_spin": args.idle_spin,
               "period_s": args.period, "scheduler": sched, "host": host, "results": results, "target": verdict}
     write_report(args.out, report)
     print(f"bench estimator: wrote {args.out}")
