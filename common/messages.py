@@ -378,6 +378,10 @@ class GroundTruth(msgspec.Struct, kw_only=True):
 SERVICE_STATES = ("starting", "running", "degraded", "stopping", "stopped", "error")
 
 
+#: at most this many counters in one ServiceStatus (a longer one would be refused by every reader)
+MAX_STATUS_COUNTERS = 256
+
+
 class ServiceStatus(msgspec.Struct, kw_only=True):
     """Every service, about once per second (and on state changes)."""
 
@@ -389,7 +393,8 @@ class ServiceStatus(msgspec.Struct, kw_only=True):
     stamp: NonNeg = 0  # [ns]
     uptime: Finite = 0.0  # [s]
     #: decode_errors, cycles, ...
-    counters: Annotated[dict[Name, int], msgspec.Meta(max_length=256)] = msgspec.field(default_factory=dict)
+    counters: Annotated[dict[Name, int], msgspec.Meta(max_length=MAX_STATUS_COUNTERS)] = msgspec.field(
+        default_factory=dict)
     message: Text = ""
 
 

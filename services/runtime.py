@@ -300,8 +300,10 @@ class Service:
             counters["ready"] = int(self.is_ready())
         with contextlib.suppress(Exception):
             counters.update(self.extra_counters())
-        for clock in list(self._spans.values()):
-            counters.update(clock.counters())
+        for clock in list(self._spans.values()):  # last: dropped whole rather than overflow the message
+            spans = clock.counters()
+            if len(counters) + len(spans) <= m.MAX_STATUS_COUNTERS:
+                counters.update(spans)
         st = m.ServiceStatus(
             robot=self.ctx.robot,
             name=self.name,
