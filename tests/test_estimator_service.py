@@ -25,6 +25,7 @@ from anycontact.common import fabric_auth
 from anycontact.common import messages as m
 from anycontact.common.lwr_model import LwrModel
 from anycontact.common.robot_params import RobotParams
+from anycontact.common.timing import span_stats
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, peer_settings, router_settings
 
@@ -178,6 +179,10 @@ def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotPa
     assert counters["decode_errors"] >= 1 and counters["estimates"] == n_cycles + 3
     assert counters["resets"] == 1 and counters["out_of_order"] == 1
     assert counters["callback_errors"] == 0 and counters["link_inconsistent"] == 0
+    # every state callback is timed in wall and thread-CPU time (bench loop's per-hop figures)
+    span = span_stats({}, counters)["estimator"]
+    assert counters["span.estimator.n"] == span["wall"]["n"] == span["cpu"]["n"] >= counters["estimates"]
+    assert 0 < span["cpu"]["p50"] <= span["wall"]["p50"] + 5.0  # µs; CPU time never exceeds wall time
     sub_status.undeclare()
     assert proc.poll() is None
     proc.send_signal(signal.SIGTERM)

@@ -270,6 +270,8 @@ def test_span_clock_window_between_two_status_samples_matches_numpy_within_a_bin
             i = int(np.searchsorted(SPAN_EDGES_US, exact))
             assert edges[i] <= st[kind][f"p{p:g}"] <= SPAN_EDGES_US[i], (kind, p, exact, st[kind])
     assert st["cpu"]["p50"] < st["wall"]["p50"]
+    with pytest.raises(ValueError, match="non-empty, without"):
+        SpanClock("robot.publish")  # a dot would split the counter name's fields
 
 
 def test_hop_latencies_and_deadline_counter() -> None:
