@@ -168,16 +168,35 @@ class SpanClock:
     Wall time (``time.monotonic_ns``) ≫ CPU time (``time.thread_time_ns``) inside the span means the
     thread was preempted or waited; CPU time alone above its back-to-back figure means the cycle
     itself got slower (cold caches, a slower clock). A reader takes two status samples and
-    differences the counts (:func:`span_stats`): exact bin counts over any window, at O(1) per cycle
-    (two clock reads and a bisection each end)."""
+    differences the counts (:func:`span_stats`): exact bin counts over any window, at O(1) per cycle.
 
-    def __init__(self, name: str) -> None:
+    Wall time is taken every cycle (``monotonic_ns``: ~0.2 µs, vDSO); the thread's CPU time only in
+    every ``cpu_every``-th (:meth:`want_cpu`), because ``thread_time_ns`` is a system call on this KVM
+    host (2.5 µs per read at load 13, two per span), so its ``n`` is a ``1/cpu_every`` sample."""
+
+    def __init__(self, name: str, cpu_every: int = 4) -> None:
         if not name or "." in name:
             raise ValueError(f"span name {name!r}: non-empty, without '.' (it is a counter-name field)")
+        if cpu_every < 1:
+            raise ValueError(f"span {name!r}: cpu_every must be >= 1, not {cpu_every}")
         self.name = name
+        self.cpu_every = cpu_every
         self.wall = [0] * (len(SPAN_EDGES_US) + 1)
         self.cpu = [0] * (len(SPAN_EDGES_US) + 1)
         self._edges_ns = [e * 1000 for e in SPAN_EDGES_US]
+        self._k = 0
+
+    def want_cpu(self) -> bool:
+        """Call once per span before it starts: whether to read the CPU clock this time."""
+        self._k += 1
+        if self._k >= self.cpu_every:
+            self._k = 0
+            return True
+        return False
+
+    def add_wall(self, wall_ns: int) -> None:
+        """One span of ``wall_ns`` [ns] wall time (a cycle whose CPU time is not sampled)."""
+        self.wall[bisect.bisect_left(self._edges_ns, wall_ns)] += 1
 
     def add(self, wall_ns: int, cpu_ns: int) -> None:
         """One span of ``wall_ns`` [ns] wall time and ``cpu_ns`` [ns] of the thread's CPU time."""

@@ -187,8 +187,9 @@ class Service:
         """Subscribe with decoding: ``on_msg`` gets only valid messages; failures are counted.
 
         ``span``: time every callback (tag check, decode, ``on_msg`` with its encode and put) in wall
-        and thread-CPU time into the :class:`~anycontact.common.timing.SpanClock` of that name,
-        reported in the status counters (``span.<name>.*``; :meth:`span`).
+        time, and a sample of them in thread-CPU time (:meth:`SpanClock.want_cpu`), into the
+        :class:`~anycontact.common.timing.SpanClock` of that name, reported in the status counters
+        (``span.<name>.*``; :meth:`span`).
 
         Before decoding (see the module docstring): payloads above ``max_bytes`` (default: the
         type's bound) are dropped, and on an authenticated stream so is every sample without a
@@ -222,12 +223,18 @@ class Service:
             self._subs.append(self.zs.subscriber(key_expr, callback))
             return dec
         clock = self.span(span)
-        add, wall_now, cpu_now = clock.add, time.monotonic_ns, time.thread_time_ns
+        add, add_wall, want_cpu = clock.add, clock.add_wall, clock.want_cpu
+        wall_now, cpu_now = time.monotonic_ns, time.thread_time_ns
 
         def timed(sample: Any) -> None:
-            t0, c0 = wall_now(), cpu_now()
-            callback(sample)
-            add(wall_now() - t0, cpu_now() - c0)
+            if want_cpu():
+                t0, c0 = wall_now(), cpu_now()
+                callback(sample)
+                add(wall_now() - t0, cpu_now() - c0)
+            else:
+                t0 = wall_now()
+                callback(sample)
+                add_wall(wall_now() - t0)
 
         self._subs.append(self.zs.subscriber(key_expr, timed))
         return dec

@@ -181,7 +181,8 @@ def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotPa
     assert counters["callback_errors"] == 0 and counters["link_inconsistent"] == 0
     # every state callback is timed in wall and thread-CPU time (bench loop's per-hop figures)
     span = span_stats({}, counters)["estimator"]
-    assert counters["span.estimator.n"] == span["wall"]["n"] == span["cpu"]["n"] >= counters["estimates"]
+    n = counters["span.estimator.n"]
+    assert n == span["wall"]["n"] >= counters["estimates"] and span["cpu"]["n"] == n // 4  # CPU: 1 in 4
     assert 0 < span["cpu"]["p50"] <= span["wall"]["p50"] + 5.0  # µs; CPU time never exceeds wall time
     sub_status.undeclare()
     assert proc.poll() is None

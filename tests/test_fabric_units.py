@@ -270,6 +270,14 @@ def test_span_clock_window_between_two_status_samples_matches_numpy_within_a_bin
             i = int(np.searchsorted(SPAN_EDGES_US, exact))
             assert edges[i] <= st[kind][f"p{p:g}"] <= SPAN_EDGES_US[i], (kind, p, exact, st[kind])
     assert st["cpu"]["p50"] < st["wall"]["p50"]
+    sampled = SpanClock("controller", cpu_every=4)
+    for _ in range(10):
+        if sampled.want_cpu():
+            sampled.add(30_000, 20_000)
+        else:
+            sampled.add_wall(30_000)
+    st = span_stats({}, sampled.counters())["controller"]
+    assert st["wall"]["n"] == 10 and st["cpu"]["n"] == 2  # the CPU clock read in every 4th span only
     with pytest.raises(ValueError, match="non-empty, without"):
         SpanClock("robot.publish")  # a dot would split the counter name's fields
 
