@@ -25,7 +25,12 @@ cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses
 p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
 The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
 also report each service's share of one core over the measured seconds (``cpu_percent``, from the
-processes' CPU time in /proc). JSON goes to
+processes' CPU time in /proc) and, per chain service, its hot callback (estimator, controller,
+robot_command: tag check, decode, step, encode, put) and the robot's publish path in wall and
+thread-CPU time (``spans_us``: p50/p99 from the services' status histograms, differenced over the
+measured window, :class:`~anycontact.common.timing.SpanClock`; CPU is a 1-in-4 sample). The stamp
+hops (``compute``) are narrower: the estimator's is the step alone. Wall ≈ CPU means the span ran
+slowly rather than being preempted. JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
