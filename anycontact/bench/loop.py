@@ -25,7 +25,12 @@ cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses
 p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
 The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
 also report each service's share of one core over the measured seconds (``cpu_percent``, from the
-processes' CPU time in /proc). JSON goes to
+processes' CPU time in /proc) and, per chain service, its hot callback (estimator, controller,
+robot_command: tag check, decode, step, encode, put) and the robot's publish path in wall and
+thread-CPU time (``spans_us``: p50/p99 from the services' status histograms, differenced over the
+measured window, :class:`~anycontact.common.timing.SpanClock`; CPU is a 1-in-4 sample). The stamp
+hops (``compute``) are narrower: the estimator's is the step alone. Wall ≈ CPU means the span ran
+slowly rather than being preempted. JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
@@ -51,7 +56,7 @@ from anycontact.common import messages as m
 from anycontact.common import rt
 from anycontact.common.paths import child_cwd
 from anycontact.common.profile import load_profile
-from anycontact.common.timing import HOPS, exact_stats
+from anycontact.common.timing import HOPS, exact_stats, span_stats
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, peer_settings
 
@@ -309,6 +314,14 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         if t is not None and recording.is_set():
             items.append(t)
 
+    status: dict[str, dict[str, int]] = {}  # service -> its latest status counters
+    dec_status = m.Decoder(m.ServiceStatus)
+
+    def on_status(sample: Any) -> None:
+        st = dec_status.decode_sample(sample)
+        if st is not None:
+            status[st.name] = dict(st.counters)
+
     try:
         resolved = run_dir / "profile.json"
         end = time.monotonic() + 60
@@ -320,6 +333,7 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         zs = ZenohSession(peer_settings(router), handle_signals=False)
         zs.open()
         zs.subscriber(Topics(robot).timing, on_timing)
+        zs.subscriber(Topics(robot).all_status, on_status)
         last: list[m.CycleTiming] = []
         zs.subscriber(Topics(robot).timing, lambda s: last.append(dec.decode_sample(s)) if len(last) < 10**6 else None)
         end = time.monotonic() + 120
@@ -335,11 +349,15 @@ def run_launched(profile_name: str, period_s: float, seconds: float, only: list[
         last.clear()
         time.sleep(1.0)
         ticks0, t0 = cpu_ticks(proc.pid), time.monotonic()
+        status0 = {k: dict(v) for k, v in status.items()}
         recording.set()
         time.sleep(seconds)
         recording.clear()
         cpu = cpu_percent(ticks0, cpu_ticks(proc.pid), time.monotonic() - t0)
-        return {**analyse(list(items), period_s), "cpu_percent": cpu}
+        spans: dict[str, Any] = {}
+        for name, after in sorted(status.items()):
+            spans.update(span_stats(status0.get(name, {}), after))
+        return {**analyse(list(items), period_s), "cpu_percent": cpu, "spans_us": spans}
     finally:
         if zs is not None:
             zs.close()
@@ -469,6 +487,11 @@ def main(argv: list[str]) -> int:
                 print("    compute p50/p99 us: " + "  ".join(
                     f"{h} {hops[h]['p50']:.0f}/{hops[h]['p99']:.0f}"
                     for h in ("robot.publish", "estimator", "controller", "robot.send") if h in hops), flush=True)
+                if r.get("spans_us"):
+                    print("    callback wall | thread CPU p50/p99 us: " + "  ".join(
+                        f"{h} {v['wall']['p50']:.0f}/{v['wall']['p99']:.0f} | "
+                        f"{v['cpu']['p50']:.0f}/{v['cpu']['p99']:.0f}"
+                        for h, v in r["spans_us"].items() if "wall" in v and "cpu" in v), flush=True)
                 if r.get("cpu_percent"):
                     print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
                           flush=True)
