@@ -362,6 +362,9 @@ class GroundTruth(msgspec.Struct, kw_only=True):
     robot: Name = ""
     seq: NonNeg = 0  # robot cycle seq when known (0 otherwise)
     fri_seq: NonNeg = 0  # the emulator's measurement sendSeqCount
+    #: the publisher sends one message every ``every`` emulator periods (sim bridge ``ground_truth_every``,
+    #: robot ``publish_ground_truth``): seq / fri_seq advance by ``every`` from one message to the next
+    every: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 1
     time: Finite = 0.0  # [s] emulator (KRC) clock
     stamp: NonNeg = 0  # [ns] host monotonic when published
     q: Vec7 = _zeros(7)

@@ -265,8 +265,9 @@ def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAM
 
     def to_record(msg: Any) -> tuple[bytes, int | None, int]:
         if unwrap is not None:  # ground truth: the robot's seq when it publishes it (in-process sim),
-            # else the emulator's FRI counter (sim_bridge: one message per emulator period)
-            seq = msg.seq if msg.seq > 0 else unwrap(msg.fri_seq)
+            # else the emulator's FRI counter; one message per ``every`` periods, so the counter over
+            # ``every`` advances by one per message (without it every decimated period counted as lost)
+            seq = (msg.seq if msg.seq > 0 else unwrap(msg.fri_seq)) // msg.every
         else:
             seq = seq_of(msg)
         if msg_type is m.DepthFrame:

@@ -40,8 +40,11 @@ class ContactRelayService(Service):
         now = time.monotonic_ns()
         pts = [m.ContactPoint(link=c.link, point_link=list(c.point_link), point_world=list(c.point_world),
                               confidence=1.0) for c in g.contacts]
+        # pub_seq: this relay's own contiguous counter (the recorder's gap accounting; frame_seq, the
+        # ground-truth count, advances by ``every`` per message and read as every-1 losses per message)
         self.pub.put(m.encode(m.ContactLocation(robot=self.ctx.robot, frame_seq=self._n, frame_stamp=now,
-                                                pub_stamp=now, contacts=pts)))
+                                                pub_stamp=now, contacts=pts,
+                                                pub_seq=self.counters["locations_sent"])))
         self.counters["locations_sent"] += 1
 
 

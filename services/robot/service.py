@@ -285,6 +285,7 @@ class RobotService(Service):
                 return
             msg = ground_truth_message(gt, self.ctx.robot, seq)
             msg.fri_seq = int(fri_seq) & 0xFFFF  # the recorder's gap accounting unwraps it
+            msg.every = self.gt_every  # published every gt_every-th cycle: seq advances by it
             self.pub_gt.put(m.encode(msg))
 
 

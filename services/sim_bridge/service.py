@@ -88,6 +88,7 @@ class SimBridgeService(Service):
         # the measurement this ground truth belongs to: its FRI sendSeqCount (uint16) is what the
         # recorder's gap accounting and the robot's seq are matched on
         msg.fri_seq = int(emulator.measurement.send_seq) & 0xFFFF
+        msg.every = self.gt_every  # one message per gt_every periods: the recorder's gap accounting divides by it
         self._queue.append(msg)
         self._wake.set()
 
