@@ -78,8 +78,13 @@ bridge not alive after its 30 s start timeout), force-drift 6 of 6, modified-ine
 natural-inertia 3 of 6. The impedance experiments' losses: in two rounds the KRC left command mode
 — the robot service received no measurement for 20-55 ms while the emulated KRC kept sending
 (ground truth continuous, up to 9 MSRs unanswered, FRI quality 3 -> 0), which a real KRC also
-answers with a controlled stop (consistent with the kernel's RT throttling, sched_rt_runtime_us
-950000 per 1000000, logged on this host); in another, six scattered fallbacks left 23 % of V-A's
+answers with a controlled stop. Cause (measured with ``anycontact bench stalls`` beside the runs):
+the kernel's fair deadline server (Linux 6.12+; 50 ms per 1 s per CPU for normal tasks, not
+switched off by sched_rt_runtime_us = -1) stops every SCHED_FIFO thread of one CPU for up to 50 ms
+when SCHED_FIFO work has starved that CPU's normal tasks (a lock-step stack of another engineer at
+~90 % of one CPU: 25-50 ms blackouts of that CPU; the KRC on the other CPU kept sending). The sim
+profiles now pin the sim bridge and the robot to one CPU, so the robot answers whenever the KRC
+runs; in another, six scattered fallbacks left 23 % of V-A's
 link-4 window outside IMPEDANCE_SETTLE_S (1.4 % error, fails MIN_UNDISTURBED_SHARE).
 
 With perception (``--contact-point perception``; camera + perception SCHED_FIFO 50; measured with a
