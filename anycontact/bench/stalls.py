@@ -18,7 +18,9 @@ Measured on the 2-core VM (Linux 6.18; load average 6-15 from other engineers' b
 the host one-liner 0.4-1.1 s): hypervisor stalls of 3-10 ms every ~100 ms on both vCPUs together,
 up to 22-30 ms; in-guest 50 ms blackouts of one CPU at a time whenever a SCHED_FIFO process kept a
 CPU busy (a synthetic SCHED_FIFO load 90 % of every 10 ms on one CPU next to a normal busy task:
-7 blackouts of 46-51 ms in 8 s on that CPU; at 60 %: one of 53 ms; without SCHED_FIFO load: none in 30 s).
+7 blackouts of 46-51 ms in 8 s on that CPU; at 60 %: one of 53 ms; without SCHED_FIFO load: none in 30 s;
+the same load an hour later, at a lower load average, made none: when the server steps in depends on
+more than this one CPU's load).
 
 Prints per CPU: wake-ups, late wake-ups, worst lateness, in-guest / hypervisor counts and the worst of
 each, and how many late wake-ups of one CPU overlapped one of the other (whole-VM stalls). Writes
