@@ -362,6 +362,9 @@ class GroundTruth(msgspec.Struct, kw_only=True):
     robot: Name = ""
     seq: NonNeg = 0  # robot cycle seq when known (0 otherwise)
     fri_seq: NonNeg = 0  # the emulator's measurement sendSeqCount
+    #: the publisher sends one message every ``every`` emulator periods (sim bridge ``ground_truth_every``,
+    #: robot ``publish_ground_truth``): seq / fri_seq advance by ``every`` from one message to the next
+    every: Annotated[int, msgspec.Meta(ge=1, le=1000)] = 1
     time: Finite = 0.0  # [s] emulator (KRC) clock
     stamp: NonNeg = 0  # [ns] host monotonic when published
     q: Vec7 = _zeros(7)
@@ -378,6 +381,10 @@ class GroundTruth(msgspec.Struct, kw_only=True):
 SERVICE_STATES = ("starting", "running", "degraded", "stopping", "stopped", "error")
 
 
+#: at most this many counters in one ServiceStatus (a longer one would be refused by every reader)
+MAX_STATUS_COUNTERS = 256
+
+
 class ServiceStatus(msgspec.Struct, kw_only=True):
     """Every service, about once per second (and on state changes)."""
 
@@ -389,7 +396,8 @@ class ServiceStatus(msgspec.Struct, kw_only=True):
     stamp: NonNeg = 0  # [ns]
     uptime: Finite = 0.0  # [s]
     #: decode_errors, cycles, ...
-    counters: Annotated[dict[Name, int], msgspec.Meta(max_length=256)] = msgspec.field(default_factory=dict)
+    counters: Annotated[dict[Name, int], msgspec.Meta(max_length=MAX_STATUS_COUNTERS)] = msgspec.field(
+        default_factory=dict)
     message: Text = ""
 
 
