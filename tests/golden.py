@@ -10,7 +10,9 @@ only when the numbers are *meant* to change (an algorithm change), and say so in
 inputs (the controller's arrays stay byte for byte); the first time it keeps the outputs it
 replaces as ``est_legacy_out_*``: the estimator before issue 20, which
 :data:`anycontact.evaluation.estimator_motion.LEGACY` must still reproduce (the "before" column of
-``anycontact bench estimator --accuracy`` is that algorithm, not an imitation).
+``anycontact bench estimator --accuracy`` is that algorithm, not an imitation). ``est_row_out_*``
+holds the outputs before the diagonal acceleration torque became the default (the ``"row"`` form
+with its gains then), kept by hand when the trace was re-recorded for that change.
 
 Inputs (deterministic):
 

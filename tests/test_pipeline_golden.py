@@ -47,6 +47,22 @@ def test_the_legacy_configuration_is_the_estimator_before_issue_20(data) -> None
     np.testing.assert_allclose(got["sigma"][ok], want["sigma"][ok], rtol=0, atol=TOL)
 
 
+def test_the_row_form_is_the_estimator_before_the_diagonal_acceleration_torque(data) -> None:
+    """``acceleration_torque = "row"`` with the gains it had then computes what the estimator
+    computed before the diagonal form became the default (its outputs, kept as ``est_row_out_*``
+    when the trace was re-recorded for that change)."""
+    from anycontact.common.estimation.estimator import EstimatorConfig
+
+    row = EstimatorConfig(acceleration_torque="row", acceleration_torque_gain=(0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0))
+    want = _inputs(data, "est_row_out_")
+    got = golden.run_estimator(_inputs(data, "est_in_"), row)
+    for key in ("detected", "isolated", "status", "rank", "link_consistent", "fit_consistent"):
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    for key in ("r", "ratio", "threshold", "force", "sigma", "projector", "fit_error"):
+        np.testing.assert_allclose(got[key], want[key], rtol=0, atol=TOL, err_msg=key)
+    assert np.abs(got["r"] - _inputs(data, "est_out_")["r"]).max() > 1e-6, "the two forms must differ on this trace"
+
+
 @pytest.mark.parametrize("mode", list(golden.MODES))
 def test_controller_matches_the_golden_trace(data, mode: str) -> None:
     want = _inputs(data, f"ctrl_{mode}_")
