@@ -397,7 +397,7 @@ def smooth_force(raw: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: 
         for i in range(3):
             state[i] = raw[i]
         return
-    new = np.zeros(3)
+    n0 = n1 = n2 = 0.0  # the new state, summed per direction (scalars: no array allocated per cycle)
     for c in range(n_dirs):
         v0, v1, v2 = basis[0, c], basis[1, c], basis[2, c]
         s_state = v0 * state[0] + v1 * state[1] + v2 * state[2]
@@ -419,11 +419,12 @@ def smooth_force(raw: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: 
                     u = u * u  # u¹⁶: shut for noise (0.2 % open at 2/3 of the gate), open above the gate
                     g += (1.0 - g) * (u if u < 1.0 else 1.0)
         coef = s_state + g * (s_raw - s_state)
-        new[0] += v0 * coef
-        new[1] += v1 * coef
-        new[2] += v2 * coef
-    for i in range(3):
-        state[i] = new[i]
+        n0 += v0 * coef
+        n1 += v1 * coef
+        n2 += v2 * coef
+    state[0] = n0
+    state[1] = n1
+    state[2] = n2
 
 
 def warm_up() -> None:
