@@ -2,7 +2,10 @@
 # Set up (or refresh) the project's environment: system packages for headless rendering, a local
 # virtual environment in .venv, and the project installed in it with its dev extras.
 # Idempotent and quick when nothing changed (the install is skipped while pyproject.toml and setup.py are unchanged).
+# --no-compile: leave out the numba compilation (deploy/test.sh runs it side by side with the other Pythons).
 set -euo pipefail
+compile=1
+[ "${1:-}" = "--no-compile" ] && compile=0
 cd "$(dirname "$0")/.."
 
 PY=${PYTHON:-python3}
@@ -35,7 +38,14 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     echo "$want" > "$stamp"
 fi
 
+# The project's modules as bytecode once: every service, launcher and CLI process imports them, and
+# where PYTHONDONTWRITEBYTECODE is set Python would otherwise compile them from source in each process
+# (~0.1 s of CPU per service start; Python recompiles any file edited since).
+.venv/bin/python -m compileall -q -j 0 common hal services anycontact deploy tests > /dev/null
+
 # Compile the numba kernels once (cached in __pycache__ next to their sources): the hot path of the
 # services, the emulator's integrator and the depth pipeline. Services then load them in well under
 # a second instead of compiling for ~20-60 s at their first start, while a peer waits for them.
-MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/anycontact compile
+if [ "$compile" = 1 ]; then
+    MUJOCO_GL=${MUJOCO_GL:-egl} .venv/bin/anycontact compile
+fi

@@ -5,6 +5,10 @@
 # as python3.X on PATH; a missing one fails the run (it would otherwise go untested).
 # --wheel-on 3.X also runs the wheel test there (tests/test_wheel_install.py: the built wheel in a
 # fresh venv of that Python runs the sim-inproc demo).
+# --parallel: the venvs are installed one after the other (the editable installs write the same
+# egg-info), then every unit run and the wheel test run side by side, one log each, printed when it
+# ends; the unit runs at nice 10, so that the wheel test's demo (real processes, judged on its
+# rules) keeps its share of the cores.
 # Usage: deploy/test-pythons.sh [--parallel] [--wheel-on 3.X] [3.10 3.12 ...] [-- extra pytest args]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,9 +37,8 @@ find_python() {  # pyenv's installed versions first (its shims may exist for ver
 
 export MUJOCO_GL=${MUJOCO_GL:-egl}
 
-run_one() {  # version, pytest args...
+prepare() {  # version: the venv with the project installed (editable) and its dev extras
     local v=$1 py venv
-    shift
     py=$(find_python "$v") || { echo "test-pythons: no Python $v found (pyenv versions/$v.* or python$v)" >&2; return 1; }
     venv=.venv-py$v
     echo "test-pythons: Python $v ($py) in $venv"
@@ -43,27 +46,46 @@ run_one() {  # version, pytest args...
     "$venv/bin/python" -m pip install -q --upgrade pip 2>&1 | grep -v "^WARNING: Location" || true
     "$venv/bin/python" -m pip install -q -e ".[dev]" 2>&1 | grep -v "^WARNING: Location" || true
     "$venv/bin/anycontact" --version
-    "$venv/bin/python" -m pytest -q -m "not integration and not slow" -p no:cacheprovider "$@"
-    if [ "$v" = "$wheel_on" ]; then
-        "$venv/bin/python" -m pytest -q -m wheel -p no:cacheprovider tests/test_wheel_install.py
-    fi
 }
 
-if [ "$parallel" = 1 ] && [ ${#versions[@]} -gt 1 ]; then
-    # one log per version, printed when it ends; the editable installs run one after the other
-    # (they write the same egg-info), the test runs side by side
-    pids=()
-    for v in "${versions[@]}"; do
-        ( run_one "$v" "$@" > ".venv-py$v.log" 2>&1 ) &
-        pids+=($!)
-        sleep 60
-    done
+units() {  # version, pytest args...
+    local v=$1
+    shift
+    ".venv-py$v/bin/python" -m pytest -q -m "not integration and not slow" -p no:cacheprovider "$@"
+}
+
+wheel() {  # version
+    ".venv-py$1/bin/python" -m pytest -q -m wheel -p no:cacheprovider tests/test_wheel_install.py
+}
+
+if [ "$parallel" = 1 ] && { [ ${#versions[@]} -gt 1 ] || [ -n "$wheel_on" ]; }; then
+    # the wheel test's Python first: it is the longest run; each run starts once its venv is ready
+    order=()
+    [ -n "$wheel_on" ] && order+=("$wheel_on")
+    for v in "${versions[@]}"; do [ "$v" = "$wheel_on" ] || order+=("$v"); done
+    names=() pids=() logs=()
     rc=0
-    for i in "${!versions[@]}"; do
+    for v in "${order[@]}"; do  # a failed install: the runs already started still end and report
+        prepare "$v" > ".venv-py$v.log" 2>&1 || { cat ".venv-py$v.log"; rc=1; break; }
+        if [ "$v" = "$wheel_on" ]; then
+            ( wheel "$v" > ".venv-py$v-wheel.log" 2>&1 ) &
+            names+=("Python $v wheel test") pids+=($!) logs+=(".venv-py$v-wheel.log")
+        fi
+        for u in "${versions[@]}"; do
+            [ "$u" = "$v" ] || continue
+            ( renice -n 10 -p "$BASHPID" > /dev/null; units "$v" "$@" ) >> ".venv-py$v.log" 2>&1 &
+            names+=("Python $v unit tests") pids+=($!) logs+=(".venv-py$v.log")
+        done
+    done
+    for i in "${!pids[@]}"; do
         if wait "${pids[$i]}"; then status=passed; else status=FAILED; rc=1; fi
-        echo "---- Python ${versions[$i]}: $status"
-        tail -n 40 ".venv-py${versions[$i]}.log"
+        echo "---- ${names[$i]}: $status"
+        tail -n 40 "${logs[$i]}"
     done
     exit $rc
 fi
-for v in "${versions[@]}"; do run_one "$v" "$@"; done
+for v in "${versions[@]}"; do
+    prepare "$v"
+    units "$v" "$@"
+    if [ "$v" = "$wheel_on" ]; then wheel "$v"; fi
+done

@@ -16,6 +16,9 @@ from repo import REPO_ROOT
 from anycontact.bench.loop import parse_override
 
 
+# two processes, a Zenoh session and UDP sockets, and most pings answered within the period: an
+# integration test (3.11's run, on a machine it has to itself), not one of every Python's unit tests
+@pytest.mark.integration
 def test_bench_hop_measures_udp_and_zenoh_between_two_processes(tmp_path) -> None:
     out = tmp_path / "hop.json"
     run = subprocess.run([sys.executable, "-m", "anycontact", "bench", "hop", "--seconds", "1", "--transports",
