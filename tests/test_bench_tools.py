@@ -45,6 +45,7 @@ def test_bench_loop_override_parses_service_key_json_value() -> None:
             parse_override(bad)
 
 
+@pytest.mark.integration  # a child process and its CPU share over a 1.5 s window
 def test_bench_loop_cpu_share_per_service_from_proc() -> None:
     """``bench loop``'s CPU per service: a child named as a service that burns CPU shows under its
     name, a share of one core between 0 and 100 %, and the root process as ``launcher``."""

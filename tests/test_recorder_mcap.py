@@ -324,6 +324,9 @@ def test_an_existing_file_is_never_overwritten(tmp_path):
     assert path.read_bytes() == b"precious"
 
 
+# a writer process and a 0.4 s bound on what its kill loses: an integration test (3.11's run, on a
+# machine it has to itself), not one of every Python's unit tests
+@pytest.mark.integration
 def test_killed_writer_leaves_a_standard_file_missing_at_most_the_flush_interval(tmp_path):
     """A writer process killed with SIGKILL: ``make_reader`` opens the file and finds everything
     but the last flush interval (0.2 s), judged by the messages' own wall-clock stamps."""
