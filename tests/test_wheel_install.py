@@ -42,7 +42,7 @@ def test_the_wheel_runs_the_demo_from_a_fresh_venv(tmp_path: Path) -> None:
     wheels = list(dist.glob("anycontact-*.whl"))
     assert len(wheels) == 1, wheels
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=600)  # a hang guard
     py, exe = venv / "bin" / "python", venv / "bin" / "anycontact"
     subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheels[0])], check=True, timeout=900)
 
