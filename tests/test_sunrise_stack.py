@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from stack import Collector, Stack
 
 from anycontact.common import messages as m
@@ -22,6 +23,9 @@ from anycontact.hal.sunrise.schema import SessionState
 from anycontact.security.lab import processes_of
 
 SERVICES = ["sim_bridge", "robot", "controller"]
+
+# a launched stack: an integration test (3.11's run, on a machine it has to itself), not a unit test
+pytestmark = pytest.mark.integration
 
 
 def test_sim_iiwa_reaches_commanding_active_and_holds_the_arm(tmp_path: Path) -> None:
