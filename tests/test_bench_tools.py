@@ -16,6 +16,9 @@ from repo import REPO_ROOT
 from anycontact.bench.loop import parse_override
 
 
+# two processes, a Zenoh session and UDP sockets, and most pings answered within the period: an
+# integration test (3.11's run, on a machine it has to itself), not one of every Python's unit tests
+@pytest.mark.integration
 def test_bench_hop_measures_udp_and_zenoh_between_two_processes(tmp_path) -> None:
     out = tmp_path / "hop.json"
     run = subprocess.run([sys.executable, "-m", "anycontact", "bench", "hop", "--seconds", "1", "--transports",
@@ -42,6 +45,7 @@ def test_bench_loop_override_parses_service_key_json_value() -> None:
             parse_override(bad)
 
 
+@pytest.mark.integration  # a child process and its CPU share over a 1.5 s window
 def test_bench_loop_cpu_share_per_service_from_proc() -> None:
     """``bench loop``'s CPU per service: a child named as a service that burns CPU shows under its
     name, a share of one core between 0 and 100 %, and the root process as ``launcher``."""
