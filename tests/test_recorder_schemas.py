@@ -202,3 +202,18 @@ def test_the_writer_writes_a_tuple_of_buffers_as_one_message(tmp_path):
     w.write(ch, b"whole", 11, 11, 1)
     w.close(fsync=False)
     assert [(r.data, r.sequence) for r in read_log(path)] == [(b"abde", 0), (b"whole", 1)]
+
+
+def test_streams_left_out_by_the_configuration_are_counted_apart_from_unknown_keys(tmp_path):
+    """With ``streams`` chosen, a known stream outside the choice is counted as excluded, a key that
+    is no stream at all as unknown; only the chosen stream is written."""
+    path = tmp_path / "chosen.mcap"
+    rec = Recorder(McapLogWriter(path), AnycontactStreams(["estimate"]))
+    rec.start()
+    topics = tp.Topics(ROBOT)
+    for i in range(3):
+        rec.on_sample(topics.estimate, m.encode(m.ContactEstimate(seq=i)), 10**9 + i)
+        rec.on_sample(topics.state, m.encode(m.RobotState(seq=i)), 10**9 + i)
+    rec.on_sample(f"{tp.ROOT}/{ROBOT}/robot/no_such_stream", b"{}", 10**9 + 9)
+    report = rec.stop(timeout_s=5.0)
+    assert (report["written"], report["excluded_streams"], report["unknown_streams"]) == (3, 3, 1)

@@ -78,6 +78,11 @@ class StreamTable:
         spec = self._by_key.get(key)
         return self._fallback if spec is None else spec
 
+    def excluded(self, key: str) -> bool:
+        """Whether ``key`` (for which :meth:`lookup` gave None) is a known stream left out of the
+        recording on purpose, rather than one this table does not know."""
+        return False
+
     def keys(self) -> list[str]:
         return list(self._by_key)
 
@@ -331,6 +336,9 @@ class AnycontactStreams(StreamTable):
                 if stream in STREAM_TYPES and stream in self.allowed else None)
         self._cache[key] = spec
         return spec
+
+    def excluded(self, key: str) -> bool:
+        return tp.stream_of(key) in STREAM_TYPES
 
 
 # --------------------------------------------------------------------------- reading back

@@ -76,7 +76,8 @@ class Recorder:
         self.received = 0
         self.written = 0
         self.malformed = 0
-        self.unknown_streams = 0
+        self.unknown_streams = 0  # messages on keys that are no stream the recorder knows
+        self.excluded_streams = 0  # messages of known streams left out by the configured ``streams``
         self.dropped_overflow = 0
         self.write_errors = 0
         self.derive_errors = 0
@@ -196,6 +197,7 @@ class Recorder:
             "missing": self.gaps.total_missing,
             "malformed": self.malformed,
             "unknown_streams": self.unknown_streams,
+            "excluded_streams": self.excluded_streams,
             "dropped_overflow": self.dropped_overflow,
             "dropped_at_stop": self.dropped_at_stop,
             "write_errors": self.write_errors,
@@ -272,7 +274,10 @@ class Recorder:
             self._adopt_derivers()
         spec = self.table.lookup(key)
         if spec is None:
-            self.unknown_streams += 1
+            if self.table.excluded(key):
+                self.excluded_streams += 1
+            else:
+                self.unknown_streams += 1
             return
         try:
             msg = spec.decode(payload)
