@@ -7,8 +7,10 @@
 # fresh venv of that Python runs the sim-inproc demo).
 # --parallel: the venvs are installed one after the other (the editable installs write the same
 # egg-info), then every unit run and the wheel test run side by side, one log each, printed when it
-# ends; the unit runs at nice 10, so that the wheel test's demo (real processes, judged on its
-# rules) keeps its share of the cores.
+# ends. Once the wheel test runs, everything else here (the later venv installs, the unit runs) runs
+# at nice 19: the wheel test's demo (real processes, judged on its rules: perception must keep its
+# points fresh) needs about 1.5 of the 2 cores, and at nice 10 a pip install beside it at nice 0 and
+# the niced runs left perception's points up to 1.9 s old (a failed F_hat-valid rule in CI).
 # Usage: deploy/test-pythons.sh [--parallel] [--wheel-on 3.X] [3.10 3.12 ...] [-- extra pytest args]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -65,15 +67,18 @@ if [ "$parallel" = 1 ] && { [ ${#versions[@]} -gt 1 ] || [ -n "$wheel_on" ]; }; 
     for v in "${versions[@]}"; do [ "$v" = "$wheel_on" ] || order+=("$v"); done
     names=() pids=() logs=()
     rc=0
+    background=0  # 1 once the wheel test runs: the later installs at nice 19
     for v in "${order[@]}"; do  # a failed install: the runs already started still end and report
-        prepare "$v" > ".venv-py$v.log" 2>&1 || { cat ".venv-py$v.log"; rc=1; break; }
+        ( [ "$background" = 0 ] || renice -n 19 -p "$BASHPID" > /dev/null; prepare "$v" ) > ".venv-py$v.log" 2>&1 \
+            || { cat ".venv-py$v.log"; rc=1; break; }
         if [ "$v" = "$wheel_on" ]; then
             ( wheel "$v" > ".venv-py$v-wheel.log" 2>&1 ) &
             names+=("Python $v wheel test") pids+=($!) logs+=(".venv-py$v-wheel.log")
+            background=1
         fi
         for u in "${versions[@]}"; do
             [ "$u" = "$v" ] || continue
-            ( renice -n 10 -p "$BASHPID" > /dev/null; units "$v" "$@" ) >> ".venv-py$v.log" 2>&1 &
+            ( renice -n 19 -p "$BASHPID" > /dev/null; units "$v" "$@" ) >> ".venv-py$v.log" 2>&1 &
             names+=("Python $v unit tests") pids+=($!) logs+=(".venv-py$v.log")
         done
     done

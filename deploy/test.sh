@@ -16,10 +16,10 @@ if [ $# -gt 0 ]; then
 fi
 deploy/setup.sh --no-compile
 .venv/bin/ruff check .
-# phase 1: the kernels of 3.11 compile (nice: the wheel test's demo keeps its share of the cores)
+# phase 1: the kernels of 3.11 compile (nice 19: the wheel test's demo keeps its share of the cores)
 # while the other Pythons install and test
 echo "test: compiling 3.11's numba kernels (.venv-compile.log) beside deploy/test-pythons.sh"
-nice -n 10 .venv/bin/anycontact compile > .venv-compile.log 2>&1 &
+nice -n 19 .venv/bin/anycontact compile > .venv-compile.log 2>&1 &
 compile_pid=$!
 others=0
 deploy/test-pythons.sh --parallel --wheel-on 3.12 3.10 3.12 || others=1
