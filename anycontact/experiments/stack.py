@@ -223,6 +223,11 @@ def _profile(exp: Experiment, out: Path, scenario: Path, controller_cfg: dict, s
         # controller ~0.5 ms each). 0.98 T leaves the robot 0.1 ms to send a fallback; the
         # robot's next measurement waits for the answer in lock-step, so nothing overlaps
         prof.services["robot"].config["deadline_s"] = LOCKSTEP_DEADLINE_FRACTION * prof.period_s
+        # and no shared CPU for the KRC and the robot: the profile pins them together against one-CPU
+        # blackouts in real time, but lock-step runs the chain flat out, and pinned so it took > 150 s
+        # for force-drift's 9 s instead of 27 s (measured on this host, idle)
+        for name in ("sim_bridge", "robot"):
+            prof.services[name].cpus = None
     q0_deg = exp.start_deg(params if params is not None else load_robot_params(prof.robot_params))
     sb["emulator"] = {**dict(sb.get("emulator", {})), "q0": np.radians(q0_deg).tolist()}
     if perception and "camera" in prof.services:  # CPU: the 2-core host cannot render 30 Hz next to the loop
