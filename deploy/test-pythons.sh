@@ -6,22 +6,24 @@
 # --wheel-on 3.X also runs the wheel test there (tests/test_wheel_install.py: the built wheel in a
 # fresh venv of that Python runs the sim-inproc demo).
 # --parallel: the venvs are installed one after the other (the editable installs write the same
-# egg-info), then every unit run and the wheel test run side by side, one log each, printed when it
-# ends. Once the wheel test runs, everything else here (the later venv installs, the unit runs) runs
-# at nice 19: the wheel test's demo (real processes, judged on its rules: perception must keep its
-# points fresh) needs about 1.5 of the 2 cores, and at nice 10 a pip install beside it at nice 0 and
-# the niced runs left perception's points up to 1.9 s old (a failed F_hat-valid rule in CI).
-# Usage: deploy/test-pythons.sh [--parallel] [--wheel-on 3.X] [3.10 3.12 ...] [-- extra pytest args]
+# egg-info), each unit run starts once its venv is ready (nice 10), one log each, printed when it
+# ends; the wheel test, if any, runs after every unit run has ended, alone: its demo (real processes,
+# judged on its rules: perception must keep its points fresh) needs about 1.5 of the 2 cores, and
+# beside the unit runs, even at nice 19, perception's points aged to 0.5-1.9 s (F_hat valid 73-81 %).
+# --wheel-only: no unit runs, only the wheel test (deploy/test.sh runs it once phase 1 has ended).
+# Usage: deploy/test-pythons.sh [--parallel] [--wheel-on 3.X] [--wheel-only] [3.10 3.12 ...] [-- extra pytest args]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 versions=()
 parallel=0
 wheel_on=""
+wheel_only=0
 while [ $# -gt 0 ] && [ "$1" != "--" ]; do
     case "$1" in
         --parallel) parallel=1 ;;
         --wheel-on) shift; wheel_on=$1 ;;
+        --wheel-only) wheel_only=1 ;;
         *) versions+=("$1") ;;
     esac
     shift
@@ -60,33 +62,32 @@ wheel() {  # version
     ".venv-py$1/bin/python" -m pytest -q -m wheel -p no:cacheprovider tests/test_wheel_install.py
 }
 
-if [ "$parallel" = 1 ] && { [ ${#versions[@]} -gt 1 ] || [ -n "$wheel_on" ]; }; then
-    # the wheel test's Python first: it is the longest run; each run starts once its venv is ready
-    order=()
-    [ -n "$wheel_on" ] && order+=("$wheel_on")
-    for v in "${versions[@]}"; do [ "$v" = "$wheel_on" ] || order+=("$v"); done
+if [ "$wheel_only" = 1 ]; then
+    [ -n "$wheel_on" ] || { echo "test-pythons: --wheel-only needs --wheel-on 3.X" >&2; exit 2; }
+    prepare "$wheel_on" > ".venv-py$wheel_on-wheel.log" 2>&1 || { cat ".venv-py$wheel_on-wheel.log"; exit 1; }
+    if wheel "$wheel_on" >> ".venv-py$wheel_on-wheel.log" 2>&1; then status=passed; rc=0; else status=FAILED; rc=1; fi
+    echo "---- Python $wheel_on wheel test: $status"
+    tail -n 40 ".venv-py$wheel_on-wheel.log"
+    exit $rc
+fi
+if [ "$parallel" = 1 ] && [ ${#versions[@]} -gt 1 ]; then
     names=() pids=() logs=()
     rc=0
-    background=0  # 1 once the wheel test runs: the later installs at nice 19
-    for v in "${order[@]}"; do  # a failed install: the runs already started still end and report
-        ( [ "$background" = 0 ] || renice -n 19 -p "$BASHPID" > /dev/null; prepare "$v" ) > ".venv-py$v.log" 2>&1 \
-            || { cat ".venv-py$v.log"; rc=1; break; }
-        if [ "$v" = "$wheel_on" ]; then
-            ( wheel "$v" > ".venv-py$v-wheel.log" 2>&1 ) &
-            names+=("Python $v wheel test") pids+=($!) logs+=(".venv-py$v-wheel.log")
-            background=1
-        fi
-        for u in "${versions[@]}"; do
-            [ "$u" = "$v" ] || continue
-            ( renice -n 19 -p "$BASHPID" > /dev/null; units "$v" "$@" ) >> ".venv-py$v.log" 2>&1 &
-            names+=("Python $v unit tests") pids+=($!) logs+=(".venv-py$v.log")
-        done
+    for v in "${versions[@]}"; do  # a failed install: the runs already started still end and report
+        prepare "$v" > ".venv-py$v.log" 2>&1 || { cat ".venv-py$v.log"; rc=1; break; }
+        ( renice -n 10 -p "$BASHPID" > /dev/null; units "$v" "$@" ) >> ".venv-py$v.log" 2>&1 &
+        names+=("Python $v unit tests") pids+=($!) logs+=(".venv-py$v.log")
     done
     for i in "${!pids[@]}"; do
         if wait "${pids[$i]}"; then status=passed; else status=FAILED; rc=1; fi
         echo "---- ${names[$i]}: $status"
         tail -n 40 "${logs[$i]}"
     done
+    if [ -n "$wheel_on" ]; then  # alone, now that the unit runs have ended
+        if wheel "$wheel_on" > ".venv-py$wheel_on-wheel.log" 2>&1; then status=passed; else status=FAILED; rc=1; fi
+        echo "---- Python $wheel_on wheel test: $status"
+        tail -n 40 ".venv-py$wheel_on-wheel.log"
+    fi
     exit $rc
 fi
 for v in "${versions[@]}"; do
