@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -202,6 +203,19 @@ class SpanClock:
         """One span of ``wall_ns`` [ns] wall time and ``cpu_ns`` [ns] of the thread's CPU time."""
         self.wall[bisect.bisect_left(self._edges_ns, wall_ns)] += 1
         self.cpu[bisect.bisect_left(self._edges_ns, cpu_ns)] += 1
+
+    def cpu_start(self) -> int:
+        """At a span's start: the thread's CPU clock [ns] when this span is sampled
+        (:meth:`want_cpu`), else -1. Pair with :meth:`record`."""
+        return time.thread_time_ns() if self.want_cpu() else -1
+
+    def record(self, wall_start_ns: int, cpu_start_ns: int) -> None:
+        """At a span's end: record it from its ``time.monotonic_ns`` start and :meth:`cpu_start`."""
+        wall = time.monotonic_ns() - wall_start_ns
+        if cpu_start_ns < 0:
+            self.add_wall(wall)
+        else:
+            self.add(wall, time.thread_time_ns() - cpu_start_ns)
 
     def counters(self) -> dict[str, int]:
         out = {f"span.{self.name}.n": sum(self.wall)}

@@ -223,18 +223,12 @@ class Service:
             self._subs.append(self.zs.subscriber(key_expr, callback))
             return dec
         clock = self.span(span)
-        add, add_wall, want_cpu = clock.add, clock.add_wall, clock.want_cpu
-        wall_now, cpu_now = time.monotonic_ns, time.thread_time_ns
+        cpu_start, record, wall_now = clock.cpu_start, clock.record, time.monotonic_ns
 
         def timed(sample: Any) -> None:
-            if want_cpu():
-                t0, c0 = wall_now(), cpu_now()
-                callback(sample)
-                add(wall_now() - t0, cpu_now() - c0)
-            else:
-                t0 = wall_now()
-                callback(sample)
-                add_wall(wall_now() - t0)
+            t0, c0 = wall_now(), cpu_start()
+            callback(sample)
+            record(t0, c0)
 
         self._subs.append(self.zs.subscriber(key_expr, timed))
         return dec

@@ -188,10 +188,7 @@ class RobotService(Service):
 
     def cycle(self, meas: Measurement, stopping: bool = False) -> None:
         """One robot cycle (see the module docstring). ``meas`` is the backend's reused object."""
-        span = self._publish_span
-        cpu = span.want_cpu()
-        w0 = time.monotonic_ns()
-        c0 = time.thread_time_ns() if cpu else 0
+        w0, c0 = time.monotonic_ns(), self._publish_span.cpu_start()
         t_meas = meas.recv_ns or w0
         self.seq += 1
         self.cycles += 1
@@ -211,10 +208,7 @@ class RobotService(Service):
         stamps.meas_recv = t_meas
         stamps.state_pub = time.monotonic_ns()
         self.pub_state.put(m.encode(st))
-        if cpu:
-            span.add(time.monotonic_ns() - w0, time.thread_time_ns() - c0)
-        else:
-            span.add_wall(time.monotonic_ns() - w0)
+        self._publish_span.record(w0, c0)
         cmd_msg, t_cmd_recv, t_sent = self.slot.take(deadline)
         reason, level = self._compose(meas, cmd_msg, t_sent, commanding, stopping, strategy)
         if not t_sent:
