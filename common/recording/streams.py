@@ -31,7 +31,7 @@ import numpy as np
 
 from anycontact.common import messages as m
 from anycontact.common import topics as tp
-from anycontact.common.recording import depth_codec
+from anycontact.common.recording import check_depth_encoding, depth_codec
 from anycontact.common.recording.jsonschema import schema_json
 from anycontact.common.recording.protobuf import (
     RAW_IMAGE_DESCRIPTOR,
@@ -195,10 +195,6 @@ def depth_to_raw_image_parts(frame: m.DepthFrame, frame_id: str,
     return head, frame.depth, tail
 
 
-#: how a recording may hold the depth pixels: ``raw`` = ``16UC1`` (Foxglove shows it), ``rank-delta8``
-#: = :mod:`.depth_codec` (lossless, 25 % smaller and cheaper to compress; Foxglove names the
-#: encoding as one it cannot show)
-DEPTH_ENCODINGS = ("raw", "rank-delta8")
 
 
 def depth_to_rank_delta_parts(frame: m.DepthFrame, frame_id: str, encoder: depth_codec.RankDeltaEncoder,
@@ -276,9 +272,8 @@ def make_spec(stream: str, wall_offset_ns: int = 0, camera_service: str = tp.CAM
               depth_encoding: str = "raw") -> StreamSpec:
     """The recording rule of one stream segment (``state``, ``depth`` ...); ``wall_offset_ns`` turns
     the messages' monotonic publish stamps into the wall-clock MCAP publish time; ``depth_encoding``
-    one of :data:`DEPTH_ENCODINGS`."""
-    if depth_encoding not in DEPTH_ENCODINGS:
-        raise ValueError(f"depth_encoding must be one of {list(DEPTH_ENCODINGS)}, got {depth_encoding!r}")
+    one of :data:`~anycontact.common.recording.DEPTH_ENCODINGS`."""
+    check_depth_encoding(depth_encoding)
     msg_type = STREAM_TYPES[stream]
     encoder = depth_codec.RankDeltaEncoder() if msg_type is m.DepthFrame and depth_encoding != "raw" else None
     decoder = m.Decoder(DepthFrameView, m.max_payload_bytes(m.DepthFrame)) if msg_type is m.DepthFrame \
@@ -321,9 +316,7 @@ class AnycontactStreams(StreamTable):
         super().__init__({})
         self.allowed = set(STREAM_TYPES) if streams is None else set(streams)
         self.wall_offset_ns = wall_offset_ns
-        if depth_encoding not in DEPTH_ENCODINGS:
-            raise ValueError(f"depth_encoding must be one of {list(DEPTH_ENCODINGS)}, got {depth_encoding!r}")
-        self.depth_encoding = depth_encoding
+        self.depth_encoding = check_depth_encoding(depth_encoding)
         self._cache: dict[str, StreamSpec | None] = {}
 
     def lookup(self, key: str) -> StreamSpec | None:

@@ -32,6 +32,7 @@ from typing import Any
 
 from anycontact.common import topics as tp
 from anycontact.common.paths import run_path
+from anycontact.common.recording import DEPTH_ENCODINGS, check_depth_encoding
 from anycontact.common.recording.mcap_log import COMPRESSIONS, McapLogWriter, is_ended, repair_log
 from anycontact.common.zenoh_session import ZenohSession, ZenohSettings
 from anycontact.services.recorder.config import STREAMS
@@ -170,8 +171,7 @@ class RecorderService:
                              depth_encoding=depth_encoding)
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}")
-        if depth_encoding not in ("raw", "rank-delta8"):
-            raise ValueError(f"depth_encoding must be raw or rank-delta8, got {depth_encoding!r}")
+        check_depth_encoding(depth_encoding)
         self.recorder = Recorder(wall_offset_ns=self.wall_offset_ns)
         self._started_ns = self._mono0
         self._sub: Any = None
@@ -466,7 +466,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="SCHED_FIFO priority of the Zenoh receive threads when permitted (default 10; 0 = none)")
     p.add_argument("--receive-pause", type=float, default=RECEIVE_PAUSE_S,
                    help="seconds between two drains of Zenoh's channel (default: %(default)s; 0 = wake per sample)")
-    p.add_argument("--depth-encoding", choices=("raw", "rank-delta8"), default="raw",
+    p.add_argument("--depth-encoding", choices=DEPTH_ENCODINGS, default="raw",
                    help="depth pixels as 16UC1 (raw, Foxglove shows them) or rank-delta8 (lossless, smaller, cheaper)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--report-json", help="also write the final report as JSON here")
