@@ -132,19 +132,21 @@ def test_filtered_jacobian_is_the_residual_filter_of_the_point_jacobian(params: 
 def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> None:
     """Directions with σ < σ_ref are low-passed (noise down), σ ≥ σ_ref untouched, the mean kept;
     a step larger than the gate passes within one cycle; outside the observable span nothing is
-    kept. The noise is white noise through the residual's filter (K_I = 50 1/s), c_r/σ_i per direction."""
+    output (and, without the hidden directions, nothing kept). The noise is white noise through
+    the residual's filter (K_I = 50 1/s), c_r/σ_i per direction."""
     rng = np.random.default_rng(5)
     basis, sigma = np.eye(3), np.array([0.4, 0.12, 0.05])
     noise, F = 0.02, np.array([3.0, -2.0, 4.0])
     a = math.exp(-50.0 * T)
-    state, raw, r = np.zeros(3), np.zeros(3), np.zeros(3)
+    state, res, raw, r = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
     out, raws = [], []
     for k in range(6000):
         r = a * r + (1.0 - a) * rng.normal(size=3) * math.sqrt((1.0 + a) / (1.0 - a))  # unit std
-        raw[:] = F + r * noise / sigma
-        kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state)
-        out.append(state.copy())
+        raw[:] = F + r * noise / sigma  # the basis is the identity: coefficients = world components
+        kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state, res)
+        out.append(res.copy())
         raws.append(raw.copy())
+    np.testing.assert_array_equal(res, state)  # every direction observable: the output is the state
     out, raws = np.array(out[200:]), np.array(raws[200:])
     ratio = out.std(axis=0) / raws.std(axis=0)
     assert abs(ratio[0] - 1.0) < 1e-9  # σ ≥ σ_ref: as it came
@@ -152,19 +154,56 @@ def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> No
     assert ratio[1] < 0.8 and ratio[2] < 0.63, ratio
     np.testing.assert_allclose(out.mean(axis=0), F, atol=0.05)
     # without the gate the same filter quiets more (the price of passing real changes at once)
-    state2 = np.zeros(3)
+    state2, res2 = np.zeros(3), np.zeros(3)
     quiet = []
     for k, x in enumerate(raws):
-        kern.smooth_force(x, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 0.0, k == 0, state2)
-        quiet.append(state2.copy())
+        kern.smooth_force(x, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 0.0, k == 0, state2, res2)
+        quiet.append(res2.copy())
     assert np.std(np.array(quiet)[200:, 2]) < out[:, 2].std() < 1.75 * np.std(np.array(quiet)[200:, 2])
     # a 20 N step along the weakest direction: through at once (gate 3 x 0.4 N)
     raw[:] = F + np.array([0.0, 0.0, 20.0])
-    kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, False, state)
-    assert abs(state[2] - raw[2]) < 1.0
-    # rank 2: the third direction is dropped
-    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, state)
-    assert state[2] == 0.0
+    kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, False, state, res)
+    assert abs(res[2] - raw[2]) < 1.0
+    # rank 2: the third direction is not output; without hidden directions it is not kept either
+    hidden = state.copy()
+    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, state, res)
+    assert res[2] == 0.0 and state[2] == 0.0
+    # with them (σ_3 = 5 cm above a 2 cm floor) the state goes on smoothing it, the output still has none
+    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, hidden, res, 0.02)
+    assert res[2] == 0.0 and abs(hidden[2] - raw[2]) < 1.0
+    np.testing.assert_allclose(res[:2], hidden[:2], rtol=0, atol=1e-12)
+
+
+def test_hidden_directions_keep_a_constant_force_when_the_observable_span_turns() -> None:
+    """Rank 2 while the arm turns the span (v_2, v_3 rotating about v_1 at 0.5 rad/s, σ = 40 / 10 /
+    3 cm) under a constant world force with 18 N along the unobservable direction: the observable
+    part V₂V₂ᵀF changes by 9 N/s although nothing pushes differently. Smoothing only the observable
+    span, that change is lagged by v_2's time constant (0.06 s; mean error 0.28 N here, noise
+    included); with the hidden direction smoothed too (its raw estimate is the per-direction
+    coefficient, noisy as c_r/σ_3), the part that turns in arrives with the estimate the state
+    already had (0.11 N). Noise: white through the residual's filter."""
+    rng = np.random.default_rng(8)
+    sigma, noise = np.array([0.4, 0.1, 0.03]), 0.02
+    a = math.exp(-50.0 * T)
+    F0 = np.array([1.0, -2.0, 18.0])  # in the starting basis
+    errs = {}
+    for floor in (0.0, 0.02):
+        state, res, e = np.zeros(3), np.zeros(3), np.zeros(3)
+        err = []
+        for k in range(400):
+            th = 0.5 * k * T
+            c, s = math.cos(th), math.sin(th)
+            basis = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # columns v_1, v_2, v_3
+            e = a * e + (1.0 - a) * rng.normal(size=3) * math.sqrt((1.0 + a) / (1.0 - a))
+            coef = basis.T @ F0 + e * noise / sigma
+            kern.smooth_force(coef, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state, res, floor)
+            V = basis[:, :2]
+            assert abs(basis[:, 2] @ res) < 1e-12  # nothing along the unobservable direction
+            err.append(np.linalg.norm(res - V @ (V.T @ F0)))
+        errs[floor] = np.mean(err[100:])
+    print(f"\nmean |error| of the observable part: observable span only {errs[0.0]:.3f} N, hidden too {errs[0.02]:.3f} N")
+    assert errs[0.0] > 0.2
+    assert errs[0.02] < 0.5 * errs[0.0]
 
 
 def test_onset_bound_follows_the_model_error_since_the_baseline(params: RobotParams) -> None:
@@ -343,12 +382,14 @@ def test_rank_hysteresis_keeps_a_direction_near_the_threshold() -> None:
     U, _ = np.linalg.qr(rng.normal(size=(7, 3)))
     V, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     r = rng.normal(size=7)
-    out = [np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(7), np.zeros(2)]
+    out = [np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(7), np.zeros(2), np.zeros(3)]
     for s3, keep, rank in ((0.5 * (lo + hi), 3, 3), (0.5 * (lo + hi), 2, 2), (0.98 * lo, 3, 2), (1.02 * hi, 2, 3)):
         J = (U @ np.diag([0.5, 0.3, s3]) @ V.T).T  # 3 x 7 with singular values 0.5, 0.3, s3
         got = kern.single_contact_force(J, r, lo, False, cfg.damping, *out, hi, keep)
         assert got == rank, (s3, keep, got)
         np.testing.assert_allclose(out[2], [0.5, 0.3, s3], rtol=1e-9)
+        # every direction's own estimate, also the unobservable one's: the full least squares in the basis
+        np.testing.assert_allclose(out[5], out[1].T @ np.linalg.solve(J @ J.T, J @ r), rtol=1e-9, atol=1e-9)
         # F̂ has no component along an unobservable direction
         assert abs(out[1][:, 2] @ out[0]) < 1e-9 or rank == 3
 

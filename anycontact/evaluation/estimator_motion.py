@@ -67,9 +67,10 @@ LEGACY = EstimatorConfig(
 )
 
 #: the first pass at issue 20 (before the rank hysteresis, the 7 cm rank rule, the acceleration
-#: torque gain and the onset latch's release on the base only): the middle column of the table
+#: torque gain, the onset latch's release on the base only and the smoothing of the hidden
+#: directions): the middle column of the table
 FIRST_PASS = EstimatorConfig(acceleration_torque_gain=(0.0,), detection=DetectionConfig(release_on_base=False),
-                             force=ForceConfig(sigma_min=0.05, sigma_hysteresis=0.0))
+                             force=ForceConfig(sigma_min=0.05, sigma_hysteresis=0.0, smoothing_hidden_sigma=0.0))
 #: the table's columns
 CONFIGS = {"before": LEGACY, "first_pass": FIRST_PASS, "after": None}
 

@@ -96,6 +96,10 @@ class ForceConfig(ConfigStruct, frozen=True):
     smoothing_noise: float = 0.02
     #: steps larger than ``smoothing_gate`` x that noise pass unsmoothed (0 = never)
     smoothing_gate: float = 3.0
+    #: [m] directions beyond the rank with σ above this are smoothed too and carried in the
+    #: smoothing's state (never output), so a constant force does not lag when the observable span
+    #: turns with the arm; 0 = off (the state keeps only the observable span, as before)
+    smoothing_hidden_sigma: float = 0.02
 
     def __post_init__(self) -> None:
         if self.method not in FORCE_METHODS:
@@ -104,8 +108,10 @@ class ForceConfig(ConfigStruct, frozen=True):
             raise ValueError("sigma_min and damping must be > 0")
         if not 0.0 <= self.sigma_hysteresis <= 1.0:
             raise ValueError("sigma_hysteresis must be in [0, 1]")
-        if min(self.smoothing_sigma, self.smoothing_max_s, self.smoothing_noise, self.smoothing_gate) < 0.0:
-            raise ValueError("smoothing_sigma, smoothing_max_s, smoothing_noise and smoothing_gate must be >= 0")
+        if min(self.smoothing_sigma, self.smoothing_max_s, self.smoothing_noise, self.smoothing_gate,
+               self.smoothing_hidden_sigma) < 0.0:
+            raise ValueError("smoothing_sigma, smoothing_max_s, smoothing_noise, smoothing_gate and "
+                             "smoothing_hidden_sigma must be >= 0")
 
 
 @dataclass

@@ -201,7 +201,7 @@ class ContactEstimator:
         self._jac = np.zeros((2, N_MAX_CONTACTS, 3, n))
         self._jacs = list(self._jac[0])
         self._jacs_f = list(self._jac[1])
-        self._s3 = np.zeros((kern.S3_ROWS, 3))  # scratch: ẋ, J̇q̇, F̂, smoothed F̂, norms (kernels.S3_*)
+        self._s3 = np.zeros((kern.S3_ROWS, 3))  # scratch: ẋ, J̇q̇, F̂, smoothed F̂, norms, ... (kernels.S3_*)
         self._fit = np.zeros(n)
         #: [β, the torque the residual used this cycle τ + β ⊙ M q̈] (kernels.estimator_cycle)
         self._tq = np.zeros((2, n))
@@ -214,7 +214,8 @@ class ContactEstimator:
         self._tau_r = 1.0 / float(np.mean(self.residual.K))  # [s] the residual's time constant
         self._cfg_f = np.array([fc.sigma_min, fc.damping, self._tau_r, fc.smoothing_sigma, fc.smoothing_max_s,
                                 fc.smoothing_noise, fc.smoothing_gate, cfg.fit_tolerance_abs, cfg.fit_tolerance_rel,
-                                self.period_s, fc.sigma_min * (1.0 + fc.sigma_hysteresis)])  # kernels.EC_*
+                                self.period_s, fc.sigma_min * (1.0 + fc.sigma_hysteresis),
+                                fc.smoothing_hidden_sigma])  # kernels.EC_*
         vel = self.velocity
         self._cfg_i = np.array([fc.lag_compensation, fc.method == "damped", fc.smoothing_sigma > 0.0,
                                 cfg.compensate_bias, cfg.force_only_when_detected, self._disc, self._max_age_ns,

@@ -319,11 +319,13 @@ def filtered_point_jacobian(A_f: np.ndarray, B_f: np.ndarray, link: int, p_link:
 @nb.njit(**JIT)
 def single_contact_force(J: np.ndarray, r: np.ndarray, sigma_min: float, damped: bool, damping: float,
                          force: np.ndarray, basis: np.ndarray, sigma: np.ndarray, fit: np.ndarray,
-                         norms: np.ndarray, sigma_regain: float = 0.0, keep: int = 3) -> int:
+                         norms: np.ndarray, coef: np.ndarray, sigma_regain: float = 0.0, keep: int = 3) -> int:
     """F̂ = (J_cᵀ)^# r for one contact (3 x n Jacobian ``J``), from the eigen-decomposition of
     J Jᵀ = V diag(σ²) Vᵀ (the SVD of Jᵀ: singular values σ, right vectors V): truncated,
     F̂ = Σ_{σ_i > σ_min} v_i (v_iᵀ J r) / σ_i²; damped, v_i (v_iᵀ J r) / (σ_i² + λ²). ``basis``
     columns = v_i by decreasing σ, ``fit`` = r − Jᵀ F̂, ``norms`` = [‖fit‖, ‖r‖]. Returns the rank.
+    ``coef`` (3,) [N]: every direction's own estimate (v_iᵀ J r) / σ_i² (damped: / (σ_i² + λ²)),
+    also of the directions left out of F̂ (0 where σ_i = 0): what :func:`smooth_force` carries along.
 
     Rank hysteresis: the first ``keep`` directions (the previous cycle's rank) stay observable
     while σ_i > σ_min; a direction beyond them becomes observable only once σ_i > max(σ_min,
@@ -361,14 +363,11 @@ def single_contact_force(J: np.ndarray, r: np.ndarray, sigma_min: float, damped:
         observable = sg > thr and rank == c  # (σ decreasing: the observable ones come first)
         if observable:
             rank += 1
-        if damped:
-            coef = proj / (s2 + damping * damping)
-        elif observable:
-            coef = proj / s2
-        else:
-            coef = 0.0
-        for i in range(3):
-            force[i] += V[i, e] * coef
+        own = proj / (s2 + damping * damping) if damped else (proj / s2 if s2 > 0.0 else 0.0)
+        coef[c] = own
+        if damped or observable:
+            for i in range(3):
+                force[i] += V[i, e] * own
     sf = 0.0
     sr = 0.0
     for k in range(n):
@@ -381,50 +380,73 @@ def single_contact_force(J: np.ndarray, r: np.ndarray, sigma_min: float, damped:
 
 
 @nb.njit(**JIT)
-def smooth_force(raw: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: int, dt: float, tau_r: float,
-                 sigma_ref: float, tau_max: float, noise: float, gate: float, start: bool, state: np.ndarray) -> None:
+def smooth_force(coef: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs: int, dt: float, tau_r: float,
+                 sigma_ref: float, tau_max: float, noise: float, gate: float, start: bool, state: np.ndarray,
+                 out: np.ndarray, hidden_sigma: float = 0.0) -> None:
     """Conditioning-matched smoothing of F̂ (see :mod:`.contact_force`): along each direction v_i
-    (first ``n_dirs`` columns of ``basis``, singular value σ_i) a first-order step towards ``raw``
-    with time constant τ_i = min(τ_max, τ_r ((σ_ref/σ_i)² − 1)) (0 for σ_i ≥ σ_ref: no lag),
-    opened towards a plain copy of ``raw`` when the step e_i = (raw − state)·v_i is large against
-    that direction's expected noise n_i = ``noise``/σ_i [N]: gain g + (1 − g) min(1, (|e_i| /
-    (``gate`` n_i))¹⁶), so a real change passes at once and only noise is smoothed (with the
-    exponent 4 of before, a 2 n_i noise excursion opened the gate by 20 %, and the smoothed noise
-    of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). Components
-    outside the span of those directions are dropped. ``start``: state = raw. ``state`` (3,) [N]
-    is the output, world frame."""
-    if start:
-        for i in range(3):
-            state[i] = raw[i]
-        return
+    (columns of ``basis``, singular value σ_i, the raw estimate ``coef[i]`` [N] along it, from
+    :func:`single_contact_force`) a first-order step towards ``coef[i]`` with time constant τ_i =
+    min(τ_max, τ_r ((σ_ref/σ_i)² − 1)) (0 for σ_i ≥ σ_ref: no lag), opened towards a plain copy
+    when the step e_i = coef[i] − state·v_i is large against that direction's expected noise n_i =
+    ``noise``/σ_i [N]: gain g + (1 − g) min(1, (|e_i| / (``gate`` n_i))¹⁶), so a real change passes
+    at once and only noise is smoothed (with the exponent 4 of before, a 2 n_i noise excursion
+    opened the gate by 20 %, and the smoothed noise of an 8 cm direction in motion was 0.10-0.15 N
+    instead of 0.07-0.09 N).
+
+    ``out`` (3,) [N, world] is the result: ``state``'s projection on the first ``n_dirs`` (the
+    observable) directions. ``state`` (3,) [N, world] is the whole smoothed force: with
+    ``hidden_sigma`` > 0 the directions beyond ``n_dirs`` whose σ_i exceeds it are smoothed the same
+    way (never output) and the others keep what the state held along them, so when the observable
+    span turns while the arm moves, the part of a constant force that turns into it arrives with
+    the estimate it already had instead of from zero through the smoothing (measured: 0.15-0.2 N of
+    lag error along a 10 cm direction, with 19 N along the unobservable one). ``hidden_sigma`` = 0:
+    the state is ``out`` (components outside the observable span dropped). ``start``: state = the
+    raw estimate (with ``hidden_sigma``, also along the hidden directions above it; 0 below)."""
     n0 = n1 = n2 = 0.0  # the new state, summed per direction (scalars: no array allocated per cycle)
-    for c in range(n_dirs):
+    o0 = o1 = o2 = 0.0  # its observable part
+    for c in range(3):
+        observable = c < n_dirs
+        sg = sigma[c]
+        hidden = not observable and hidden_sigma > 0.0 and sg > hidden_sigma
+        if not (observable or hidden or hidden_sigma > 0.0):
+            continue  # dropped
         v0, v1, v2 = basis[0, c], basis[1, c], basis[2, c]
         s_state = v0 * state[0] + v1 * state[1] + v2 * state[2]
-        s_raw = v0 * raw[0] + v1 * raw[1] + v2 * raw[2]
-        sg = sigma[c]
-        g = 1.0
-        if sg < sigma_ref and sg > 0.0 and tau_r > 0.0:
-            ratio = sigma_ref / sg
-            tau = tau_r * (ratio * ratio - 1.0)
-            if tau > tau_max:
-                tau = tau_max
-            if tau > 0.0:
-                g = 1.0 - math.exp(-dt / tau) if dt > 0.0 else 0.0
-                if gate > 0.0 and noise > 0.0:
-                    u = abs(s_raw - s_state) * sg / (gate * noise)
-                    u = u * u
-                    u = u * u
-                    u = u * u
-                    u = u * u  # u¹⁶: shut for noise (0.2 % open at 2/3 of the gate), open above the gate
-                    g += (1.0 - g) * (u if u < 1.0 else 1.0)
-        coef = s_state + g * (s_raw - s_state)
-        n0 += v0 * coef
-        n1 += v1 * coef
-        n2 += v2 * coef
+        if start:
+            new = coef[c] if observable or hidden else 0.0
+        elif not (observable or hidden):
+            new = s_state  # below the hidden floor: kept as it was
+        else:
+            s_raw = coef[c]
+            g = 1.0
+            if sg < sigma_ref and sg > 0.0 and tau_r > 0.0:
+                ratio = sigma_ref / sg
+                tau = tau_r * (ratio * ratio - 1.0)
+                if tau > tau_max:
+                    tau = tau_max
+                if tau > 0.0:
+                    g = 1.0 - math.exp(-dt / tau) if dt > 0.0 else 0.0
+                    if gate > 0.0 and noise > 0.0:
+                        u = abs(s_raw - s_state) * sg / (gate * noise)
+                        u = u * u
+                        u = u * u
+                        u = u * u
+                        u = u * u  # u¹⁶: shut for noise (0.2 % open at 2/3 of the gate), open above the gate
+                        g += (1.0 - g) * (u if u < 1.0 else 1.0)
+            new = s_state + g * (s_raw - s_state)
+        n0 += v0 * new
+        n1 += v1 * new
+        n2 += v2 * new
+        if observable:
+            o0 += v0 * new
+            o1 += v1 * new
+            o2 += v2 * new
     state[0] = n0
     state[1] = n1
     state[2] = n2
+    out[0] = o0
+    out[1] = o1
+    out[2] = o2
 
 
 def warm_up() -> None:
@@ -443,8 +465,9 @@ def warm_up() -> None:
     filter_link_jacobians(chain, np.ones(n), 0.005, 0, JF_ADVANCE, a3, b3, a3.copy(), b3.copy(), a3.copy(), b3.copy())
     filtered_point_jacobian(a3, b3, 3, np.zeros(3), np.zeros((3, n)))
     single_contact_force(np.ones((3, n)), e, 0.03, False, 0.02, np.zeros(3), np.zeros((3, 3)), np.zeros(3), e.copy(),
-                         np.zeros(2))
-    smooth_force(np.zeros(3), np.eye(3), np.ones(3), 3, 0.005, 0.02, 0.15, 0.1, 0.02, 3.0, False, np.zeros(3))
+                         np.zeros(2), np.zeros(3))
+    smooth_force(np.zeros(3), np.eye(3), np.ones(3), 3, 0.005, 0.02, 0.15, 0.1, 0.02, 3.0, False, np.zeros(3),
+                 np.zeros(3), 0.02)
     lowpass_velocity(e, 1, 0.005, 0.5, 10, np.zeros(1, dtype=np.int64), e.copy(), e.copy())
 
 
@@ -613,12 +636,12 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
 EF_T_PREV, EF_DT = 0, 1
 EI_HAS_PREV, EI_READY_PREV, EI_VALID, EI_SMOOTH_LINK, EI_RANK_PREV = 0, 1, 2, 3, 4
 #: its config: float [sigma_min, damping, τ_r, smoothing σ_ref, τ_max, noise, gate, fit tol abs, rel, period_s,
-#: σ a direction needs to become observable again],
+#: σ a direction needs to become observable again, σ above which a direction beyond the rank is smoothed too],
 #: int [lag compensation, damped, smoothing, compensate bias, force only when detected, discretisation,
 #: max point age ns, quadratic velocity, velocity max_gap, the model computes the Coriolis matrix,
 #: the acceleration torque from M's diagonal]
 EC_SIGMA_MIN, EC_DAMPING, EC_TAU_R, EC_SMOOTH_SIGMA, EC_SMOOTH_MAX, EC_SMOOTH_NOISE, EC_SMOOTH_GATE = range(7)
-EC_FIT_ABS, EC_FIT_REL, EC_PERIOD, EC_SIGMA_REGAIN = 7, 8, 9, 10
+EC_FIT_ABS, EC_FIT_REL, EC_PERIOD, EC_SIGMA_REGAIN, EC_HIDDEN_SIGMA = 7, 8, 9, 10, 11
 ECI_LAG, ECI_DAMPED, ECI_SMOOTH, ECI_BIAS, ECI_FORCE_ONLY, ECI_DISC, ECI_MAX_AGE, ECI_QUADRATIC, ECI_MAX_GAP = range(9)
 ECI_WITH_C = 9
 ECI_ACC_DIAGONAL = 10  # the acceleration torque is β_i M_ii q̈_i (1) or β_i (M q̈)_i (0)
@@ -631,9 +654,10 @@ OF_RATIO, OF_AGE, OF_FIT = 0, 1, 2
 OI_DETECTED, OI_ISOLATED, OI_STATUS, OI_N, OI_VALID, OI_RANK, OI_LINK_OK, OI_FIT_OK, OI_MULTI = range(9)
 #: PointStatus values
 P_OK, P_MISSING, P_STALE, P_INVALID = 0, 1, 2, 3
-#: rows of the estimator's (S3_ROWS, 3) scratch: ẋ, J̇q̇, F̂ (one contact), smoothed F̂, [‖fit‖, ‖r‖, -]
-S3_XD, S3_JDQD, S3_FORCE, S3_SMOOTHED, S3_NORMS = range(5)
-S3_ROWS = 5
+#: rows of the estimator's (S3_ROWS, 3) scratch: ẋ, J̇q̇, F̂ (one contact), smoothed F̂, [‖fit‖, ‖r‖, -],
+#: every direction's own estimate (single_contact_force's ``coef``), the smoothing's whole state
+S3_XD, S3_JDQD, S3_FORCE, S3_SMOOTHED, S3_NORMS, S3_COEF, S3_STATE = range(7)
+S3_ROWS = 7
 
 
 @nb.njit(**JIT)
@@ -784,14 +808,15 @@ def estimator_cycle(t: float, now_ns: int, tau: np.ndarray, cfg_f: np.ndarray, c
     norms = s3[S3_NORMS]
     restart = out_link[0] != state_i[EI_SMOOTH_LINK] or last_step == JF_START  # a new contact: no rank history
     rank = single_contact_force(J, c, cfg_f[EC_SIGMA_MIN], damped, cfg_f[EC_DAMPING], force, basis, sigma, fit, norms,
-                                cfg_f[EC_SIGMA_REGAIN], 3 if restart else state_i[EI_RANK_PREV])
+                                s3[S3_COEF], cfg_f[EC_SIGMA_REGAIN], 3 if restart else state_i[EI_RANK_PREV])
     state_i[EI_RANK_PREV] = rank
     out_i[OI_RANK] = rank
     state_i[EI_SMOOTH_LINK] = out_link[0]
     if cfg_i[ECI_SMOOTH]:
         sdt = res_f[RF_LAST_DT] if last_step == JF_ADVANCE else 0.0
-        smooth_force(force, basis, sigma, 3 if damped else rank, sdt, cfg_f[EC_TAU_R], cfg_f[EC_SMOOTH_SIGMA],
-                     cfg_f[EC_SMOOTH_MAX], cfg_f[EC_SMOOTH_NOISE], cfg_f[EC_SMOOTH_GATE], restart, s3[S3_SMOOTHED])
+        smooth_force(s3[S3_COEF], basis, sigma, 3 if damped else rank, sdt, cfg_f[EC_TAU_R], cfg_f[EC_SMOOTH_SIGMA],
+                     cfg_f[EC_SMOOTH_MAX], cfg_f[EC_SMOOTH_NOISE], cfg_f[EC_SMOOTH_GATE], restart, s3[S3_STATE],
+                     s3[S3_SMOOTHED], cfg_f[EC_HIDDEN_SIGMA])
         force = s3[S3_SMOOTHED]
     fit_norm = norms[0]
     out_f[OF_FIT] = fit_norm
