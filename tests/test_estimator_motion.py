@@ -201,7 +201,8 @@ def test_hidden_directions_keep_a_constant_force_when_the_observable_span_turns(
             assert abs(basis[:, 2] @ res) < 1e-12  # nothing along the unobservable direction
             err.append(np.linalg.norm(res - V @ (V.T @ F0)))
         errs[floor] = np.mean(err[100:])
-    print(f"\nmean |error| of the observable part: observable span only {errs[0.0]:.3f} N, hidden too {errs[0.02]:.3f} N")
+    print(f"\nmean |error| of the observable part: observable span only {errs[0.0]:.3f} N, "
+          f"hidden too {errs[0.02]:.3f} N")
     assert errs[0.0] > 0.2
     assert errs[0.02] < 0.5 * errs[0.0]
 

@@ -55,8 +55,17 @@ on top of eq. (7), both for the single-contact case that the controller acts on:
   direction's noise c_r/σ_i (``smoothing_noise`` = c_r) passes at once, so a push still arrives
   with the residual's own rise time; the gate opens as (step / (gate · noise))¹⁶, i.e. it stays
   shut for noise excursions (an exponent of 4 opened it by 20 % at 2× the noise, and the smoothed
-  noise of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). In the world
-  frame this tracks a constant force exactly while the basis turns. Defaults σ_ref = 0.2 m,
+  noise of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). Its state is
+  the whole force in the world frame, so at rank 3 it tracks a constant force exactly while the
+  basis turns. At rank < 3 the observable span itself turns while the arm moves, and the part of
+  the force along the unobservable direction turns into it: the observable part V Vᵀ F of a
+  constant F changes although nothing pushes differently. So the directions beyond the rank
+  whose σ exceeds ``smoothing_hidden_sigma`` (2 cm) are smoothed in the state too (the same rule;
+  their raw estimate is each direction's own least-squares coefficient) and never output; those
+  below it keep what the state held. Without them (``smoothing_hidden_sigma`` = 0, the state cut
+  to the observable span every cycle) the turned-in part entered from zero through the
+  smoothing: a 20 N link-4 push at rank 2 with 19 N along the unobservable direction lagged
+  0.2-0.5 N along a 10-13 cm direction (docs/estimator.md). Defaults σ_ref = 0.2 m,
   τ_max = 0.15 s, gate 3: stronger settings quiet more but slow the force loop of the
   experiments on weak directions (force-compatible's regulation on link 5 failed its 0.5 N check
   at σ_ref = 0.25 m, τ_max = 0.2 s).
