@@ -17,6 +17,7 @@ import pinocchio as pin
 import pytest
 
 from anycontact.common.estimation import kernels as kern
+from anycontact.common.estimation.contact_force import ForceConfig
 from anycontact.common.estimation.detection import ContactDetector, DetectionConfig, MassErrorRegressor
 from anycontact.common.estimation.estimator import ContactEstimator, ContactPoint, EstimatorConfig
 from anycontact.common.estimation.velocity import QuadraticVelocity
@@ -294,6 +295,31 @@ def test_pushes_while_the_arm_moves_at_0_3_and_0_6_rad_s(params: RobotParams) ->
         assert e["valid"] == 1.0, e
         assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
     assert sum(e["rank"] == 3 and e["sigma_min"] < 0.2 for e in rows) >= 2  # weakly conditioned ones among them
+
+
+@pytest.mark.slow
+def test_pushes_at_rank_below_3_while_the_observable_span_turns(params: RobotParams) -> None:
+    """Moving pushes at rank 2 (two on link 4 near the elbow axis, two on link 6) at 0.6 rad/s from
+    the home pose (generated, two seeds): the observable span turns with the arm and a
+    large part of the force lies along the unobservable direction (19 N of a 20 N push), so V Vᵀ F
+    changes although the push is constant. With the smoothing carrying the directions beyond the
+    rank every push meets the target; with its state cut to the observable span (as before) the
+    turned-in part lagged through the smoothing (0.19-0.27 N mean, p95 up to 0.48 N)."""
+    cut = EstimatorConfig(force=ForceConfig(smoothing_hidden_sigma=0.0))
+    now, before = [], []
+    for seed in (8, 10):
+        rec = em.push_case(params, "home", 0.6, seed)
+        now += em.push_errors(rec, em.replay(rec, params), settle_s=0.2)
+        before += em.push_errors(rec, em.replay(rec, params, cut), settle_s=0.2)
+    low = [k for k, e in enumerate(now) if e["rank"] < 3]
+    for k in low:
+        e, b = now[k], before[k]
+        print(f"\nlink {e['link']} |F| {e['force']:.1f} N rank {e['rank']} σ_min {e['sigma_min']:.3f} m: "
+              f"mean {b['mean']:.3f} -> {e['mean']:.3f}, p95 {b['p95']:.3f} -> {e['p95']:.3f} N")
+        assert e["valid"] == 1.0, e
+        assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
+    assert len(low) >= 3
+    assert max(before[k]["mean"] for k in low) > max(now[k]["mean"] for k in low) + 0.1
 
 
 @pytest.mark.slow
