@@ -65,7 +65,7 @@ on top of eq. (7), both for the single-contact case that the controller acts on:
   below it keep what the state held. Without them (``smoothing_hidden_sigma`` = 0, the state cut
   to the observable span every cycle) the turned-in part entered from zero through the
   smoothing: a 20 N link-4 push at rank 2 with 19 N along the unobservable direction lagged
-  0.2-0.5 N along a 10-13 cm direction (docs/estimator.md). Defaults σ_ref = 0.2 m,
+  0.2 N on average, up to 0.5 N, along a 10-13 cm direction (docs/estimator.md). Defaults σ_ref = 0.2 m,
   τ_max = 0.15 s, gate 3: stronger settings quiet more but slow the force loop of the
   experiments on weak directions (force-compatible's regulation on link 5 failed its 0.5 N check
   at σ_ref = 0.25 m, τ_max = 0.2 s).

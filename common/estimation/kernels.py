@@ -398,8 +398,9 @@ def smooth_force(coef: np.ndarray, basis: np.ndarray, sigma: np.ndarray, n_dirs:
     ``hidden_sigma`` > 0 the directions beyond ``n_dirs`` whose σ_i exceeds it are smoothed the same
     way (never output) and the others keep what the state held along them, so when the observable
     span turns while the arm moves, the part of a constant force that turns into it arrives with
-    the estimate it already had instead of from zero through the smoothing (measured: 0.15-0.2 N of
-    lag error along a 10 cm direction, with 19 N along the unobservable one). ``hidden_sigma`` = 0:
+    the estimate it already had instead of from zero through the smoothing (a 20 N link-4 push at
+    rank 2 with 19 N along the unobservable direction, 0.6 rad/s, no sensor noise: mean error 0.20 →
+    0.02 N; docs/estimator.md). ``hidden_sigma`` = 0:
     the state is ``out`` (components outside the observable span dropped). ``start``: state = the
     raw estimate (with ``hidden_sigma``, also along the hidden directions above it; 0 below)."""
     n0 = n1 = n2 = 0.0  # the new state, summed per direction (scalars: no array allocated per cycle)
