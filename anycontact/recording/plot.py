@@ -464,8 +464,9 @@ def plot_timing(data: RunData, out: Path, fmt: str = "png") -> list[Path]:
             ax.axvline(deadline, color="r", ls="--", label=f"deadline {deadline:.0f} µs after the measurement:\n"
                        "a command arriving later is not used, the robot\nsends its damping fallback instead (a miss)")
             ax.legend(loc="upper left", fontsize=8)
-        ax.set_title(f"end to end (FRI measurement in → command out), {which}: {stats}\n{len(cycles)} cycles, "
-                     f"{missed} deadline misses ({100 * missed / len(cycles):.2f} %), {fallbacks} fallbacks",
+        ax.set_title(f"end to end (FRI measurement in → command out), {which}: {stats}\n"
+                     f"{len(cycles)} cycles over the whole recording, {missed} deadline misses "
+                     f"({100 * missed / len(cycles):.2f} %), {fallbacks} fallbacks",
                      fontsize=9)
         ax.set_xlabel("latency after the measurement [µs]")
         ax.set_ylabel("cycles (log scale)")
