@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -83,6 +84,29 @@ def test_norm_mode_sees_spread_residuals(model: LwrModel) -> None:
     r[[1, 3, 5]] = 0.8 * np.asarray(per_joint.config.base)[[1, 3, 5]]  # absolute test only (no baseline)
     assert not per_joint.update(r, DT)
     assert norm.update(r, DT)
+
+
+def test_onset_test_pools_the_excess_over_each_joints_bound(model: LwrModel) -> None:
+    """At rest (no model-error part) a contact torque at 80 % of θ_onset on three joints: the
+    per-joint onset test stays quiet, the pooled excess (√3 · 0.8 ≈ 1.39) fires; on one joint alone
+    both cross at the same level (95 % quiet, 105 % detected)."""
+    def onset_detector(excess: bool) -> ContactDetector:
+        det = _detector(model, onset_excess_norm=excess, baseline_time_s=1e6, warmup_s=1.5 * DT)
+        assert not det.update(np.zeros(7), DT)  # the warm-up cycle: b = 0, Ȳ = Y, so c = r after it
+        return det
+
+    ob = np.asarray(DetectionConfig().onset_base)
+    spread = np.zeros(7)
+    spread[[0, 1, 3]] = 0.8 * ob[[0, 1, 3]]
+    assert not onset_detector(False).update(spread, DT)
+    pooled = onset_detector(True)
+    assert pooled.update(spread, DT)
+    assert pooled.ratio_onset == pytest.approx(0.8 * math.sqrt(3.0), rel=1e-9)
+    for level, expected in ((0.95, False), (1.05, True)):
+        single = np.zeros(7)
+        single[3] = level * ob[3]
+        assert onset_detector(False).update(single, DT) is expected
+        assert onset_detector(True).update(single, DT) is expected
 
 
 def test_onset_test_ignores_slow_drift_and_sees_steps(model: LwrModel) -> None:

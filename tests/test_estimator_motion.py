@@ -278,6 +278,30 @@ def test_3_newton_steps_on_links_4_to_7_are_detected_within_60_ms(params: RobotP
 
 
 @pytest.mark.slow
+def test_3_newton_steps_spread_over_several_joints_in_motion_are_detected_within_60_ms(params: RobotParams) -> None:
+    """The generator's draws (seeds 6, 8, 9; 0.6 rad/s, link masses ±5 % off) whose 3 N steps on
+    links 4-5 load two or three joints with 1.2-1.7x their onset threshold each, while the motion
+    raises θ_onset on A2: the per-joint onset test (``onset_excess_norm`` off) needs more than 60 ms
+    for at least one of them (65-75 ms measured), the pooled excess over the model-error bound
+    catches every detectable step within 60 ms, and nothing is detected between the steps."""
+    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
+    per_joint = EstimatorConfig(detection=DetectionConfig(onset_excess_norm=False))
+    worst = {"pooled": 0.0, "per_joint": 0.0}
+    for pose, seed in (("table", 6), ("wrist_singular", 8), ("home", 9)):
+        rec = em.step_case(params, pose, 0.6, seed, mass_error=0.05)
+        for name, cfg in (("pooled", None), ("per_joint", per_joint)):
+            tr = em.replay(rec, params, cfg)
+            assert em.detected_outside_contacts(rec, tr) == 0, (name, rec.name)
+            for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
+                if em.detectable(rec, c, onset_base):
+                    worst[name] = max(worst[name], d)
+    print(f"\nlongest delay of a detectable step: pooled {1000 * worst['pooled']:.0f} ms, "
+          f"per joint {1000 * worst['per_joint']:.0f} ms")
+    assert worst["pooled"] <= 0.060
+    assert worst["per_joint"] > 0.060
+
+
+@pytest.mark.slow
 def test_pushes_while_the_arm_moves_at_0_3_and_0_6_rad_s(params: RobotParams) -> None:
     """8-25 N pushes on links 4-7 at random points and directions while every joint moves (0.3 and
     0.6 rad/s peak, from the three poses): per-sample |F̂ - F| on the observable directions, from

@@ -50,10 +50,12 @@ def test_the_legacy_configuration_is_the_estimator_before_issue_20(data) -> None
 def test_the_row_form_is_the_estimator_before_the_diagonal_acceleration_torque(data) -> None:
     """``acceleration_torque = "row"`` with the gains it had then computes what the estimator
     computed before the diagonal form became the default (its outputs, kept as ``est_row_out_*``
-    when the trace was re-recorded for that change)."""
+    when the trace was re-recorded for that change), with the per-joint onset test of then."""
+    from anycontact.common.estimation.detection import DetectionConfig
     from anycontact.common.estimation.estimator import EstimatorConfig
 
-    row = EstimatorConfig(acceleration_torque="row", acceleration_torque_gain=(0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0))
+    row = EstimatorConfig(acceleration_torque="row", acceleration_torque_gain=(0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0),
+                          detection=DetectionConfig(onset_excess_norm=False))  # the onset test of then
     want = _inputs(data, "est_row_out_")
     got = golden.run_estimator(_inputs(data, "est_in_"), row)
     for key in ("detected", "isolated", "status", "rank", "link_consistent", "fit_consistent"):

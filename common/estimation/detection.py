@@ -42,21 +42,39 @@ Two tests run every cycle, per joint i, on the residual r [Nm]:
 
 Decision (``mode``): the statistic is max_i |x_i| / θ_i ("max", a per-joint test) or
 ‖x ⊘ θ‖₂ ("l2", one test on the normalised norm, more sensitive to forces spread over several
-joints). Each test has its own latch: it is set after ``on_cycles`` consecutive cycles with
-statistic > 1 and cleared after ``off_cycles`` consecutive cycles with statistic below its
-release level: for the onset test θ_off = release_ratio · onset_base + the model-error part of
-θ_onset (amplitude hysteresis around the baseline on the base only: once a contact is gone, c still
-holds the model error's change since the baseline froze, which the bound covers only whole — with
-θ_off = release_ratio · θ_onset a contact in fast motion with ±5 % masses stayed latched for 1.5 s
-after its release), 1 for the absolute test (a model error may legitimately sit
-anywhere below θ_abs, so only the time hysteresis of ``off_cycles`` applies there).
-``detected`` = either latch set; ``ratio`` is the larger statistic. (Separate latches: a model
-error just under the absolute threshold must not hold a contact that the onset test has seen go.)
+joints). The onset test (``onset_excess_norm``, default) pools instead what c holds beyond each
+joint's own model-error bound m_i = θ_onset,i − onset_base_i, in units of that joint's base::
+
+       x_onset = ‖(|c| − m)₊ ⊘ onset_base‖₂ > 1
+
+The bound is a worst case per joint, so it is subtracted per joint, never pooled (the plain "l2" on
+c ⊘ θ_onset sums the same mass error's bound over the joints and fired in 14 of 150 free motions);
+what is left is what noise and unmodelled error must explain, and their share per joint is what
+onset_base is sized for (at rest c has 0.015-0.021 Nm rms per joint, 0.04-0.14 onset_base: the
+pooled noise is 0.23 rms against the threshold 1). On one joint alone x_onset > 1 exactly when
+|c_i| > θ_onset,i, so it never fires later than the per-joint test; a 3 N step whose torque is
+split over A1-A3 at 0.8-1.2x each joint's θ_onset (A2's raised by the motion to 0.5-1.0 Nm) is
+seen at once instead of when the residual's rise and the drifting model error push one joint over
+(65-75 ms on the generator's seeds 5-8). The baseline still freezes on the per-joint ratio
+max_i |c_i| / θ_onset,i > ``track_ratio``: on x_onset, which is 0 while c is within the bound, it
+absorbed an undetectable step and fired when the step ended.
+
+Each test has its own latch: it is set after ``on_cycles`` consecutive cycles with statistic > 1 and
+cleared after ``off_cycles`` consecutive cycles with statistic below its release level: for the
+onset test θ_off = release_ratio · onset_base + the model-error part of θ_onset (amplitude
+hysteresis around the baseline on the base only: once a contact is gone, c still holds the model
+error's change since the baseline froze, which the bound covers only whole — with θ_off =
+release_ratio · θ_onset a contact in fast motion with ±5 % masses stayed latched for 1.5 s after its
+release), 1 for the absolute test (a model error may legitimately sit anywhere below θ_abs, so only
+the time hysteresis of ``off_cycles`` applies there). ``detected`` = either latch set; ``ratio`` is
+the larger statistic. (Separate latches: a model error just under the absolute threshold must not
+hold a contact that the onset test has seen go.)
 
 Defaults (a documented choice, measured by ``anycontact bench estimator --accuracy`` and checked
 by tests/test_estimator_motion.py: no false detection in free motion at 1.5 rad/s on every joint
-with ±5 % link masses from three poses, the largest decision ratio 0.85; 3 N steps on links 4-7
-detected within 50 ms at rest and at 0.6 rad/s with ±5 % link masses, median 15 ms): base = [0.8,
+with ±5 % link masses from three poses, the largest decision ratio 0.78 (seeds 1-10); 3 N steps on
+links 4-7 detected within 45 ms at rest and at 0.6 rad/s with ±5 % link masses on seeds 1-8, 55 ms
+on seeds 9 10, median 15 ms): base = [0.8,
 0.8, 0.5, 0.5, 0.3, 0.2, 0.2] Nm,
 ε = 5 % (the issue's mismatch specification), κ = 0.05, onset_base = [0.4, 0.4, 0.3, 0.3, 0.2,
 0.15, 0.15] Nm (≥ 5 σ of the residual's torque-sensor noise on the wrist), baseline 0.2 s
@@ -106,6 +124,10 @@ class DetectionConfig(ConfigStruct, frozen=True):
     on_cycles: int = 1
     off_cycles: int = 10
     mode: str = "max"
+    #: True: the onset test pools over the joints what c holds beyond each joint's model-error
+    #: bound, ‖(|c| − (θ_onset − onset_base))₊ ⊘ onset_base‖₂ > 1 (module docstring); False: ``mode``
+    #: on c ⊘ θ_onset (the detector before 2026-12-18)
+    onset_excess_norm: bool = True
     isolation_ratio: float = 1.0
 
     def __post_init__(self) -> None:
@@ -196,7 +218,8 @@ class ContactDetector:
         self._cfg_f = np.array([cfg.mass_uncertainty, self._kappa, cfg.isolation_ratio, cfg.baseline_time_s,
                                 cfg.warmup_s, cfg.track_ratio, cfg.release_ratio, self.regressor.g0])
         self._cfg_i = np.array([cfg.on_cycles, cfg.off_cycles, kern.STAT_MAX if cfg.mode == "max" else kern.STAT_L2,
-                                cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base], dtype=np.int64)
+                                cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base,
+                                cfg.onset_excess_norm], dtype=np.int64)
         #: [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio] (kernels.DF_*)
         self._state_f = np.zeros(6)
         #: [detected, onsets, absolute latch, its count, onset latch, its count] (kernels.DI_*)

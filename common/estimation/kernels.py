@@ -186,7 +186,7 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
                          onset: bool, warmup: bool, isolation_ratio: float, baseline: np.ndarray, Y_base: np.ndarray,
                          Mqdd_base: np.ndarray, g_sens: np.ndarray, threshold_on: np.ndarray,
                          threshold_onset: np.ndarray, contact_torque: np.ndarray, out: np.ndarray,
-                         release: float = 1.0) -> None:
+                         release: float = 1.0, excess_norm: bool = False) -> None:
     """One cycle of the detector's arithmetic (see :mod:`.detection`), after
     :func:`mass_error_regressor` filled ``Y`` and ``Mqdd``.
 
@@ -197,7 +197,11 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
     ratio_onset, isolated link (0..n), release statistic]: c over θ_off = ``release`` · onset_base +
     the model-error part of θ_onset (the onset latch clears below 1; only the base is scaled by the
     release ratio, because once the contact is gone c still holds the model error's change since
-    the baseline froze, which the bound covers only whole)."""
+    the baseline froze, which the bound covers only whole).
+
+    ``excess_norm``: the onset statistic is instead ‖(|c| − (θ_onset − onset_base))₊ ⊘ onset_base‖₂,
+    the part of c beyond its own joint's model-error bound in units of that joint's onset_base,
+    pooled over the joints (see :mod:`.detection`)."""
     n = r.shape[0]
     if warmup:
         for i in range(n):
@@ -218,7 +222,18 @@ def detection_statistics(r: np.ndarray, Y: np.ndarray, Mqdd: np.ndarray, base: n
             threshold_onset[i] += mass_uncertainty * d + acceleration_uncertainty * abs(Mqdd[i] - Mqdd_base[i])
         contact_torque[i] = r[i] - baseline[i]
     out[0] = _statistic(r, threshold_on, mode)
-    out[1] = _statistic(contact_torque, threshold_onset, mode) if onset else 0.0
+    if not onset:
+        out[1] = 0.0
+    elif excess_norm:
+        s2 = 0.0
+        for i in range(n):
+            v = abs(contact_torque[i]) - (threshold_onset[i] - onset_base[i])
+            if v > 0.0:
+                v /= onset_base[i]
+                s2 += v * v
+        out[1] = math.sqrt(s2)
+    else:
+        out[1] = _statistic(contact_torque, threshold_onset, mode)
     m = 0.0
     s2 = 0.0
     for i in range(n if onset else 0):
@@ -460,7 +475,7 @@ def warm_up() -> None:
     Y, Yb = np.zeros((n, n)), np.zeros((n, n))
     mass_error_regressor(chain, np.zeros((n, 3)), np.ones(n), 9.81, e, m, True, Y, e.copy())
     detection_statistics(e, Y, e, np.ones(n), np.ones(n), 0.05, 0.05, True, 0, True, False, 1.0,
-                         e.copy(), Yb, e.copy(), e.copy(), e.copy(), e.copy(), e.copy(), np.zeros(4), 0.5)
+                         e.copy(), Yb, e.copy(), e.copy(), e.copy(), e.copy(), e.copy(), np.zeros(4), 0.5, True)
     track_baseline(0.01, e, e.copy(), Y, Yb, e, e.copy())
     a3, b3 = np.zeros((n + 1, n, 3)), np.zeros((n + 1, n, 3, 3))
     filter_link_jacobians(chain, np.ones(n), 0.005, 0, JF_ADVANCE, a3, b3, a3.copy(), b3.copy(), a3.copy(), b3.copy())
@@ -577,9 +592,10 @@ DV_ROWS = 10
 DF_ELAPSED, DF_RATIO_ABS, DF_RATIO_ONSET, DF_ISOLATED, DF_RATIO_RELEASE, DF_RATIO = range(6)
 DI_DETECTED, DI_ONSETS, DI_LATCH_ABS, DI_LATCH_ONSET = 0, 1, 2, 4
 #: config float [ε, κ, isolation_ratio, baseline_time_s, warmup_s, track_ratio, release_ratio, g0],
-#: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic, release scales only the base]
+#: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic, release scales only the base,
+#: the onset statistic is the pooled excess over the model-error bound]
 DC_EPS, DC_KAPPA, DC_ISO, DC_BASELINE_T, DC_WARMUP, DC_TRACK, DC_RELEASE, DC_G0 = range(8)
-DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE = range(6)
+DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE, DCI_EXCESS = range(7)
 
 
 @nb.njit(**JIT)
@@ -614,7 +630,8 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
     detection_statistics(r, Y, V[DV_MQDD], V[DV_BASE], V[DV_ONSET_BASE], cfg_f[DC_EPS], cfg_f[DC_KAPPA],
                          cfg_i[DCI_BOUND] != 0, cfg_i[DCI_MODE], onset, tracking and not onset, cfg_f[DC_ISO],
                          V[DV_BASELINE], Y_base, V[DV_BASELINE_MQDD], V[DV_G_SENS], V[DV_THR_ON], V[DV_THR_ONSET],
-                         V[DV_CONTACT], state_f[DF_RATIO_ABS:DF_RATIO_RELEASE + 1], cfg_f[DC_RELEASE])
+                         V[DV_CONTACT], state_f[DF_RATIO_ABS:DF_RATIO_RELEASE + 1], cfg_f[DC_RELEASE],
+                         cfg_i[DCI_EXCESS] != 0)
     ra, ro = state_f[DF_RATIO_ABS], state_f[DF_RATIO_ONSET]
     state_f[DF_RATIO] = ra if ra > ro else ro
     was = state_i[DI_DETECTED] != 0
@@ -625,7 +642,14 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
     state_i[DI_DETECTED] = 1 if detected else 0
     if detected and not was:
         state_i[DI_ONSETS] += 1
-    if onset and not detected and ro <= cfg_f[DC_TRACK] and dt > 0.0:
+    track = ro
+    if cfg_i[DCI_EXCESS]:  # the baseline freezes on the per-joint ratio |c_i| / θ_onset,i, as without it: the
+        # pooled excess stays 0 while c is within the bound, and a step too small to detect would be absorbed
+        track = 0.0
+        for i in range(r.shape[0]):
+            v = abs(V[DV_CONTACT, i]) / V[DV_THR_ONSET, i]
+            track = v if v > track else track
+    if onset and not detected and track <= cfg_f[DC_TRACK] and dt > 0.0:
         # track slow model errors only while nothing is going on (frozen from the first cycle above)
         track_baseline(1.0 - math.exp(-dt / cfg_f[DC_BASELINE_T]), r, V[DV_BASELINE], Y, Y_base, V[DV_MQDD],
                        V[DV_BASELINE_MQDD])
