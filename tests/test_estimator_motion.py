@@ -484,3 +484,25 @@ def test_the_inertial_share_follows_each_joints_own_acceleration(params: RobotPa
     assert diagonal[1] < 0.8 * without[1]
     assert abs(diagonal[3] - without[3]) < 0.1 * without[3]  # A4: the diagonal form adds nothing there
     assert row[3] > 1.1 * diagonal[3]  # the row form does
+
+
+@pytest.mark.slow
+def test_an_undetectable_step_in_motion_is_not_absorbed_into_the_baseline(params: RobotParams) -> None:
+    """The hold-out draw (seed 19, home ±8°, 0.6 rad/s, link masses ±5 % off) whose last 3 N step
+    (link 4: 0.57 Nm on A2 against θ_onset,A2 ≈ 0.9 Nm) is below the ±5 % bound: without the edge
+    hold (``edge_time_s = 0``) the baseline follows part of the step's rise and its end looks like a
+    −0.4 Nm step on A2 (27 cycles detected with no push on); with it A2's baseline stops following
+    r from the edge to the release, and nothing is detected outside the pushes, while the
+    detectable steps are still seen within 60 ms."""
+    rec = em.step_case(params, "home", 0.6, 19, mass_error=0.05, jitter_deg=8.0)
+    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
+    no_hold = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(edge_time_s=0.0)))
+    assert em.detected_outside_contacts(rec, no_hold) >= 10
+    tr = em.replay(rec, params)
+    assert em.detected_outside_contacts(rec, tr) == 0
+    checked = 0
+    for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
+        if em.detectable(rec, c, onset_base):
+            checked += 1
+            assert d <= 0.060, (c, d)
+    assert checked >= 3

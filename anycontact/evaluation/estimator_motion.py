@@ -62,15 +62,17 @@ POSES_DEG = {
 LEGACY = EstimatorConfig(
     velocity="input",
     detection=DetectionConfig(model_error="gravity", onset_model_bound=False, acceleration_uncertainty=0.0,
-                              baseline_time_s=1.0, track_ratio=1.0, release_on_base=False, onset_excess_norm=False),
+                              baseline_time_s=1.0, track_ratio=1.0, release_on_base=False, onset_excess_norm=False,
+                              edge_time_s=0.0),
     force=ForceConfig(sigma_min=0.03, lag_compensation=False, smoothing_sigma=0.0),
 )
 
 #: the first pass at issue 20 (before the rank hysteresis, the 7 cm rank rule, the acceleration
 #: torque gain, the onset latch's release on the base only, the smoothing of the hidden
-#: directions, and the onset test's pooled excess): the middle column of the table
+#: directions, the onset test's pooled excess and the baseline's edge hold): the middle column of the table
 FIRST_PASS = EstimatorConfig(acceleration_torque_gain=(0.0,),
-                             detection=DetectionConfig(release_on_base=False, onset_excess_norm=False),
+                             detection=DetectionConfig(release_on_base=False, onset_excess_norm=False,
+                                                       edge_time_s=0.0),
                              force=ForceConfig(sigma_min=0.05, sigma_hysteresis=0.0, smoothing_hidden_sigma=0.0))
 #: the table's columns
 CONFIGS = {"before": LEGACY, "first_pass": FIRST_PASS, "after": None}

@@ -129,6 +129,11 @@ class DetectionConfig(ConfigStruct, frozen=True):
     #: on c ⊘ θ_onset (the detector before 2026-12-18)
     onset_excess_norm: bool = True
     isolation_ratio: float = 1.0
+    #: edge hold (module docstring): time constant of the edge test's fast filter [s] (0 = off),
+    #: its noise allowance in units of onset_base [-], the longest hold [s]
+    edge_time_s: float = 0.04
+    edge_ratio: float = 0.5
+    edge_hold_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in DETECTION_MODES:
@@ -139,8 +144,8 @@ class DetectionConfig(ConfigStruct, frozen=True):
             raise ValueError("release_ratio and track_ratio must be in (0, 1]")
         if self.on_cycles < 1 or self.off_cycles < 1:
             raise ValueError("on_cycles and off_cycles must be >= 1")
-        if (min(self.mass_uncertainty, self.acceleration_uncertainty, self.baseline_time_s, self.warmup_s) < 0.0
-                or self.isolation_ratio <= 0.0):
+        if (min(self.mass_uncertainty, self.acceleration_uncertainty, self.baseline_time_s, self.warmup_s,
+                self.edge_time_s, self.edge_ratio, self.edge_hold_s) < 0.0 or self.isolation_ratio <= 0.0):
             raise ValueError("mass_uncertainty, acceleration_uncertainty, baseline_time_s, warmup_s must be >= 0, "
                              "isolation_ratio > 0")
         for b in (np.asarray(self.base, dtype=float), np.asarray(self.onset_base, dtype=float)):
@@ -211,12 +216,15 @@ class ContactDetector:
         self.threshold_on = V[kern.DV_THR_ON]
         self.threshold_onset = V[kern.DV_THR_ONSET]
         self.baseline = V[kern.DV_BASELINE]
-        self.baseline_Y = np.zeros((n, n))
+        #: rows 0..n-1 Ȳ (the baseline's), n.. the edge test's fast filter of Y
+        self._Y_filters = np.zeros((2 * n, n))
+        self.baseline_Y = self._Y_filters[:n]
         self.baseline_Mqdd = V[kern.DV_BASELINE_MQDD]
         self.contact_torque = V[kern.DV_CONTACT]
         self._zero = V[kern.DV_ZERO]
         self._cfg_f = np.array([cfg.mass_uncertainty, self._kappa, cfg.isolation_ratio, cfg.baseline_time_s,
-                                cfg.warmup_s, cfg.track_ratio, cfg.release_ratio, self.regressor.g0])
+                                cfg.warmup_s, cfg.track_ratio, cfg.release_ratio, self.regressor.g0,
+                                cfg.edge_time_s, cfg.edge_ratio, cfg.edge_hold_s])
         self._cfg_i = np.array([cfg.on_cycles, cfg.off_cycles, kern.STAT_MAX if cfg.mode == "max" else kern.STAT_L2,
                                 cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base,
                                 cfg.onset_excess_norm], dtype=np.int64)
@@ -266,5 +274,5 @@ class ContactDetector:
         m, reg = self.model, self.regressor
         return kern.detector_advance(np.asarray(r, dtype=float), float(dt),
                                      self._zero if qdd is None else np.asarray(qdd, dtype=float), m.chain, reg.com,
-                                     reg.mass, m.M, reg.Y, self.baseline_Y, self._V, self._cfg_f, self._cfg_i,
+                                     reg.mass, m.M, reg.Y, self._Y_filters, self._V, self._cfg_f, self._cfg_i,
                                      self._state_f, self._state_i)

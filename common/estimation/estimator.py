@@ -251,7 +251,7 @@ class ContactEstimator:
             "rot": mo._rot, "K": res.K, "res_cfg_f": res._cfg_f, "res_cfg_i": res._cfg_i, "RS": res._S,
             "res_f": res._state_f, "res_i": res._state_i, "A_now": jf[0], "B_now": jf[1], "A_prev": jf[2],
             "B_prev": jf[3], "A_f": jf[4], "B_f": jf[5], "qdd": vqdd, "com": reg.com, "mass": reg.mass, "Y": reg.Y,
-            "Y_base": det.baseline_Y, "DV": det._V, "det_cfg_f": det._cfg_f, "det_cfg_i": det._cfg_i,
+            "Y_base": det._Y_filters, "DV": det._V, "det_cfg_f": det._cfg_f, "det_cfg_i": det._cfg_i,
             "det_f": det._state_f, "det_i": det._state_i, "out_r": out.r, "out_thr": out.threshold_on,
             "out_link": out.link, "out_point_link": out.point_link, "out_point_world": out.point_world,
             "out_force": out.force, "out_f": self._out_f, "out_i": self._out_i, "jacs": self._jac, "s3": self._s3,

@@ -263,6 +263,17 @@ def track_baseline(gain: float, r: np.ndarray, baseline: np.ndarray, Y: np.ndarr
             Y_base[i, l] += gain * (Y[i, l] - Y_base[i, l])
 
 
+@nb.njit(**JIT)
+def track_baseline_row(i: int, gain: float, r: np.ndarray, baseline: np.ndarray, Y: np.ndarray, Y_base: np.ndarray,
+                       Mqdd: np.ndarray, Mqdd_base: np.ndarray) -> None:
+    """:func:`track_baseline` on joint ``i`` alone (b_i and the model terms of its row: the bound
+    of joint i only involves row i, so each joint's baseline may follow r or not on its own)."""
+    baseline[i] += gain * (r[i] - baseline[i])
+    Mqdd_base[i] += gain * (Mqdd[i] - Mqdd_base[i])
+    for l in range(r.shape[0]):  # noqa: E741
+        Y_base[i, l] += gain * (Y[i, l] - Y_base[i, l])
+
+
 #: modes of :func:`filter_link_jacobians`
 JF_START, JF_ADVANCE, JF_HOLD = 0, 1, 2
 
@@ -477,6 +488,8 @@ def warm_up() -> None:
     detection_statistics(e, Y, e, np.ones(n), np.ones(n), 0.05, 0.05, True, 0, True, False, 1.0,
                          e.copy(), Yb, e.copy(), e.copy(), e.copy(), e.copy(), e.copy(), np.zeros(4), 0.5, True)
     track_baseline(0.01, e, e.copy(), Y, Yb, e, e.copy())
+    track_baseline_row(0, 0.01, e, e.copy(), Y, Yb, e, e.copy())
+    edge_hold(e, 0.005, True, False, Y, Yb.copy(), np.zeros((DV_ROWS, n)), np.zeros(11))
     a3, b3 = np.zeros((n + 1, n, 3)), np.zeros((n + 1, n, 3, 3))
     filter_link_jacobians(chain, np.ones(n), 0.005, 0, JF_ADVANCE, a3, b3, a3.copy(), b3.copy(), a3.copy(), b3.copy())
     filtered_point_jacobian(a3, b3, 3, np.zeros(3), np.zeros((3, n)))
@@ -586,15 +599,24 @@ def residual_advance_ct(M: np.ndarray, ctqd: np.ndarray, g: np.ndarray, qd: np.n
 #: ContactDetector rows of its (DV_ROWS, n) vectors
 DV_BASE, DV_ONSET_BASE, DV_G_SENS, DV_THR_ON, DV_THR_ONSET, DV_BASELINE, DV_BASELINE_MQDD, DV_CONTACT = range(8)
 DV_MQDD, DV_ZERO = 8, 9
-DV_ROWS = 10
+#: the edge test's fast filter of r and M q̈, its held edge (0 none, ±1 the sign of the edge that froze
+#: the baseline), the time held [s] and whether the edge test fired last cycle (0/1)
+DV_FAST, DV_FAST_MQDD, DV_EDGE_HOLD, DV_EDGE_T, DV_EDGE_ON = 10, 11, 12, 13, 14
+#: the residual's level before the held edge [Nm] and the largest jump from it since, along the edge's sign [Nm]
+DV_EDGE_REF, DV_EDGE_JUMP = 15, 16
+#: after a held edge went: the release's sign (no new hold of it) and the time left of that block [s]
+DV_EDGE_BLOCK, DV_EDGE_BLOCK_T = 17, 18
+DV_ROWS = 19
 #: its scalars: float [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio],
 #: int [detected, onsets, absolute latch state, its count, onset latch state, its count]
 DF_ELAPSED, DF_RATIO_ABS, DF_RATIO_ONSET, DF_ISOLATED, DF_RATIO_RELEASE, DF_RATIO = range(6)
 DI_DETECTED, DI_ONSETS, DI_LATCH_ABS, DI_LATCH_ONSET = 0, 1, 2, 4
-#: config float [ε, κ, isolation_ratio, baseline_time_s, warmup_s, track_ratio, release_ratio, g0],
+#: config float [ε, κ, isolation_ratio, baseline_time_s, warmup_s, track_ratio, release_ratio, g0,
+#: edge_time_s, edge_ratio, edge_hold_s],
 #: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic, release scales only the base,
 #: the onset statistic is the pooled excess over the model-error bound]
 DC_EPS, DC_KAPPA, DC_ISO, DC_BASELINE_T, DC_WARMUP, DC_TRACK, DC_RELEASE, DC_G0 = range(8)
+DC_EDGE_T, DC_EDGE_RATIO, DC_EDGE_HOLD = 8, 9, 10
 DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE, DCI_EXCESS = range(7)
 
 
@@ -615,6 +637,80 @@ def latch_update(state: np.ndarray, at: int, x: float, release: float, on: int, 
             state[at] = 1
             state[at + 1] = 0
     return state[at] != 0
+
+
+@nb.njit(**JIT)
+def edge_hold(r: np.ndarray, dt: float, warmup: bool, detected: bool, Y: np.ndarray, Y_fast: np.ndarray,
+              V: np.ndarray, cfg_f: np.ndarray) -> None:
+    """The baseline's edge hold (see :mod:`.detection`): per joint, the edge test
+    |r − b_f| > ε Σ_l |Y_il − Y_f,il| + κ |M q̈ − (M q̈)_f|_i + edge_ratio · onset_base_i, with b_f,
+    Y_f, (M q̈)_f the same first-order filter of r, Y, M q̈ with time constant edge_time_s (the
+    exact bound of a mass error's change over that short past, plus noise). Where it starts to fire
+    the edge's sign is held (``V[DV_EDGE_HOLD]``) and the onset baseline of that joint stops
+    following r; an edge of the other sign (the release), or edge_hold_s, clears it. Then the fast
+    filter advances (``warmup``: it follows r exactly and nothing is held)."""
+    n = r.shape[0]
+    if warmup:
+        for i in range(n):
+            V[DV_FAST, i] = r[i]
+            V[DV_FAST_MQDD, i] = V[DV_MQDD, i]
+            V[DV_EDGE_HOLD, i] = 0.0
+            V[DV_EDGE_T, i] = 0.0
+            V[DV_EDGE_ON, i] = 0.0
+            V[DV_EDGE_BLOCK, i] = 0.0
+            for l in range(n):  # noqa: E741
+                Y_fast[i, l] = Y[i, l]
+        return
+    eps, kappa, ratio, hold_s = cfg_f[DC_EPS], cfg_f[DC_KAPPA], cfg_f[DC_EDGE_RATIO], cfg_f[DC_EDGE_HOLD]
+    gain = 1.0 - math.exp(-dt / cfg_f[DC_EDGE_T]) if dt > 0.0 else 0.0
+    for i in range(n):
+        d = 0.0
+        for l in range(n):  # noqa: E741
+            d += abs(Y[i, l] - Y_fast[i, l])
+        x = r[i] - V[DV_FAST, i]
+        bound = eps * d + kappa * abs(V[DV_MQDD, i] - V[DV_FAST_MQDD, i]) + ratio * V[DV_ONSET_BASE, i]
+        # on above the bound, off below half of it (noise near the bound is one edge, not several)
+        fires = abs(x) > (0.5 * bound if V[DV_EDGE_ON, i] != 0.0 else bound)
+        sign = 1.0 if x > 0.0 else -1.0
+        held = V[DV_EDGE_HOLD, i]
+        if held != 0.0:
+            V[DV_EDGE_T, i] += dt if dt > 0.0 else 0.0
+            jump = held * (r[i] - V[DV_EDGE_REF, i])
+            if jump > V[DV_EDGE_JUMP, i]:
+                V[DV_EDGE_JUMP, i] = jump
+            # gone: back below half the jump (the release), or held for edge_hold_s
+            if V[DV_EDGE_T, i] > hold_s or jump < 0.5 * V[DV_EDGE_JUMP, i]:
+                V[DV_EDGE_HOLD, i] = 0.0
+                # the release's own edge, which the test may see now or a little later, is not a new one
+                V[DV_EDGE_BLOCK, i] = -held
+                V[DV_EDGE_BLOCK_T, i] = 3.0 * cfg_f[DC_EDGE_T]
+                held = 0.0
+        if V[DV_EDGE_BLOCK, i] != 0.0:
+            V[DV_EDGE_BLOCK_T, i] -= dt if dt > 0.0 else 0.0
+            if V[DV_EDGE_BLOCK_T, i] <= 0.0:
+                V[DV_EDGE_BLOCK, i] = 0.0
+        # a new edge (none while a contact is detected: the baseline is frozen then anyway, and the
+        # detected contact's release is not an edge to hold)
+        # an edge back towards the baseline (c before it of the other sign, beyond noise) undoes what
+        # the baseline had absorbed: holding it would keep that in c
+        pre = V[DV_FAST, i] - V[DV_BASELINE, i]
+        towards = sign * pre < -ratio * V[DV_ONSET_BASE, i]
+        if fires and V[DV_EDGE_ON, i] == 0.0 and V[DV_EDGE_BLOCK, i] != sign and not detected and not towards:
+            if held == -sign:  # the other way: what was held is gone
+                V[DV_EDGE_HOLD, i] = 0.0
+                V[DV_EDGE_BLOCK, i] = sign
+                V[DV_EDGE_BLOCK_T, i] = 3.0 * cfg_f[DC_EDGE_T]
+            else:
+                V[DV_EDGE_HOLD, i] = sign
+                V[DV_EDGE_T, i] = 0.0
+                if held == 0.0:  # the level before it: the fast filter has not followed the jump yet
+                    V[DV_EDGE_REF, i] = V[DV_FAST, i]
+                    V[DV_EDGE_JUMP, i] = sign * x
+        V[DV_EDGE_ON, i] = 1.0 if fires else 0.0
+        V[DV_FAST, i] += gain * (r[i] - V[DV_FAST, i])
+        V[DV_FAST_MQDD, i] += gain * (V[DV_MQDD, i] - V[DV_FAST_MQDD, i])
+        for l in range(n):  # noqa: E741
+            Y_fast[i, l] += gain * (Y[i, l] - Y_fast[i, l])
 
 
 @nb.njit(**JIT)
@@ -649,10 +745,19 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
         for i in range(r.shape[0]):
             v = abs(V[DV_CONTACT, i]) / V[DV_THR_ONSET, i]
             track = v if v > track else track
+    n = r.shape[0]
+    edges = cfg_f[DC_EDGE_T] > 0.0 and tracking
+    if edges:  # Y_base is (2n, n): rows n.. the edge test's fast filter of Y
+        edge_hold(r, dt, not onset, detected, Y, Y_base[n:], V, cfg_f)
     if onset and not detected and track <= cfg_f[DC_TRACK] and dt > 0.0:
         # track slow model errors only while nothing is going on (frozen from the first cycle above)
-        track_baseline(1.0 - math.exp(-dt / cfg_f[DC_BASELINE_T]), r, V[DV_BASELINE], Y, Y_base, V[DV_MQDD],
-                       V[DV_BASELINE_MQDD])
+        gain = 1.0 - math.exp(-dt / cfg_f[DC_BASELINE_T])
+        if edges:
+            for i in range(n):  # a joint whose residual jumped faster than a model error can keeps its baseline
+                if V[DV_EDGE_HOLD, i] == 0.0:
+                    track_baseline_row(i, gain, r, V[DV_BASELINE], Y, Y_base, V[DV_MQDD], V[DV_BASELINE_MQDD])
+        else:
+            track_baseline(gain, r, V[DV_BASELINE], Y, Y_base, V[DV_MQDD], V[DV_BASELINE_MQDD])
     return detected
 
 
