@@ -37,6 +37,19 @@ Two tests run every cycle, per joint i, on the residual r [Nm]:
    2-3 Nm on A2 (the model error really changes that much). Contacts that build up more slowly
    than T_b are left to test 1. ``baseline_time_s = 0`` switches this test off.
 
+   *Edge hold* (``edge_time_s`` > 0, default): the baseline must not follow a contact that is too
+   small to detect, or its end looks like a step the other way (an undetectable 3 N step at 0.6
+   rad/s, 0.57 Nm on A2 against θ_onset,A2 ≈ 0.9 Nm, was followed by b for 0.3 s and its release
+   left c_A2 = −0.42 Nm against 0.41 Nm: 27 cycles detected with no push). Per joint, r − b_f is
+   tested against ε Σ_l |Y_il − Y_f,il| + κ |(M q̈)_i − (M q̈)_f,i| + ``edge_ratio`` · onset_base_i,
+   where b_f, Y_f, (M q̈)_f are r, Y, M q̈ through one first-order filter of time constant
+   ``edge_time_s`` (40 ms): the exact bound of how much a mass error's torque can change over that
+   short past, plus noise. Where it starts to fire (not while a contact is detected, and not for
+   an edge back towards the baseline, which undoes what b had followed) that joint's b stops
+   following r, until r is back below half of the jump (the release), an edge of the other sign
+   comes, or ``edge_hold_s`` passes. Each joint's b_i and row i of Ȳ, M̄q̈ keep one gain per
+   cycle, so they stay the same weighted past and the bound above stays exact.
+
    Start-up: for ``warmup_s`` after a (re)start the residual settles onto the model error (it
    starts from r = 0); meanwhile b follows r exactly and only test 1 decides.
 
