@@ -48,6 +48,7 @@ def _address_as_pointer(dtype: types.Type) -> object:
 
 _f64_ptr = _address_as_pointer(types.float64)
 _i64_ptr = _address_as_pointer(types.int64)
+_i32_ptr = _address_as_pointer(types.int32)
 
 
 @nb.njit(inline="always", **JIT)
@@ -80,11 +81,23 @@ def i64_1d(tab: np.ndarray, k: int) -> np.ndarray:
     return nb.carray(_i64_ptr(tab[k, 0]), (tab[k, 1],))
 
 
+@nb.njit(inline="always", **JIT)
+def i64_2d(tab: np.ndarray, k: int) -> np.ndarray:
+    """An int64 (rows, cols) array: e.g. another address table, so one table can carry several."""
+    return nb.carray(_i64_ptr(tab[k, 0]), (tab[k, 1], tab[k, 2]))
+
+
+@nb.njit(inline="always", **JIT)
+def i32_1d(tab: np.ndarray, k: int) -> np.ndarray:
+    return nb.carray(_i32_ptr(tab[k, 0]), (tab[k, 1],))
+
+
 class AddressTable:
     """The (len(arrays), ROW) int64 table of ``arrays`` (``.table``) and the arrays it points into.
 
     ``layout``: one code per array, what the kernel reads it as: ``"f"`` float64 C-contiguous,
-    ``"F"`` float64 Fortran-contiguous 2-D, ``"i"`` int64 C-contiguous (the ndim is the array's)."""
+    ``"F"`` float64 Fortran-contiguous 2-D, ``"i"`` int64 C-contiguous, ``"j"`` int32 C-contiguous (the
+    ndim is the array's)."""
 
     def __init__(self, arrays: Sequence[np.ndarray], layout: str) -> None:
         if len(arrays) != len(layout):
@@ -92,7 +105,7 @@ class AddressTable:
         self.arrays = tuple(arrays)  # keeps every array alive as long as the table
         self.table = np.zeros((len(arrays), ROW), dtype=np.int64)
         for k, (a, code) in enumerate(zip(self.arrays, layout, strict=True)):
-            want = np.int64 if code == "i" else np.float64
+            want = {"i": np.int64, "j": np.int32}.get(code, np.float64)
             contiguous = a.flags["F_CONTIGUOUS"] if code == "F" else a.flags["C_CONTIGUOUS"]
             if not isinstance(a, np.ndarray) or a.dtype != want or not contiguous or a.ndim > ROW - 1:
                 raise ValueError(f"array {k} ({getattr(a, 'dtype', type(a))}, shape {getattr(a, 'shape', '?')}) "

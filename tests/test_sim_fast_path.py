@@ -221,6 +221,8 @@ def _argument_calls(emu: LwrEmulator, patch: pytest.MonkeyPatch) -> list[str]:
 
     patch.setattr(pk, "run_period_at", run_period_at)
     patch.setattr(km, "period_end_at", period_end_at)
+    # the step-by-step path (the compiled command period calls the table kernels inside numba)
+    patch.setattr(emu, "_compiled_period", False)
     return calls
 
 

@@ -202,6 +202,7 @@ def profile(seconds: float, period: float, scenario: str | None, integrator: str
     parts = [
         (emu.link, "record", "FRI statistics and quality"),
         (emu, "_check", "command check"),
+        (emu, "_command_period", "compiled command period: copy, check, targets, physics, measurement"),
         (emu.program, "tick", "KRL program"),
         (emu.setpoints, "from_command", "period targets from the command"),
         (emu.human, "update", "virtual human: contacts, visuals"),

@@ -112,6 +112,13 @@ class CommandCheck:
         self._table = AddressTable([cmd_floats, q_target, self._lo, self._hi, self.step_max], "fffff")
         self._bound = (cmd_floats, q_target)
 
+    @property
+    def table(self) -> np.ndarray:
+        """:func:`joint_command_in_range_at`'s address table (built by :meth:`bind`)."""
+        if self._table is None:
+            raise RuntimeError("CommandCheck.table before bind()")
+        return self._table.table
+
     def start(self) -> None:
         """friStart: the next command's flags are latched."""
         self.latched = None

@@ -48,8 +48,10 @@ from pathlib import Path
 
 import numpy as np
 
+from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams, load_robot_params
 from anycontact.hal.interface import (
+    IDENTITY_FRAME,
     STRATEGY_CONTROL,
     Command,
     FriQuality,
@@ -58,6 +60,8 @@ from anycontact.hal.interface import (
     RobotControl,
     Strategy,
 )
+from anycontact.hal.krl_channel import KrlPhase
+from anycontact.hal.sim import command_period as cp
 from anycontact.hal.sim.command_check import CommandCheck
 from anycontact.hal.sim.config import EmulatorConfig
 from anycontact.hal.sim.fri_timing import FriLinkStatistics
@@ -93,9 +97,11 @@ __all__ = [
 
 POWER_ALL = 0x7F
 _CARTESIAN = int(Strategy.CARTESIAN_IMPEDANCE)
+_POSITION = int(Strategy.JOINT_POSITION)
 _CONTROL = {int(s): c for s, c in STRATEGY_CONTROL.items()}
 # enum members as module constants: an Enum class attribute lookup costs ~0.3 us, several per period
 _CMD, _UNACCEPTABLE, _OK, _OTHER = FriState.CMD, FriQuality.UNACCEPTABLE, FriQuality.OK, RobotControl.OTHER
+_PHASE_COMMAND = KrlPhase.COMMAND
 
 
 class LwrEmulator:
@@ -154,6 +160,14 @@ class LwrEmulator:
         self.builder = MeasurementBuilder(p, self.period, cfg.est_ext_gain, (enc_res, enc_noise, trq_noise, trq_bias))
         self._msr = Measurement()
         self._spare: Measurement | None = None  # the back buffer (double_buffer_measurements)
+        # the compiled command period (hal/sim/command_period.py): with the compiled integrator only; the
+        # address tables of the measurement objects written (swapped with them) and of the last answer
+        self._compiled_period = isinstance(self.integrator, CompiledIntegrator)
+        self._msr_tab: np.ndarray | None = cp.message_table(self._msr).table
+        self._spare_tab: np.ndarray | None = None
+        self._src: tuple | None = None  # (answer's float block, KRL ints, KRL reals, its table)
+        self._identity = IDENTITY_FRAME.copy()
+        self._main_tab: AddressTable | None = None  # built by reset (the last command is new there)
         self._last_cmd = Command()
         self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
@@ -161,6 +175,8 @@ class LwrEmulator:
         self.builder.bind(arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, sp.cmd_jnt_pos, self._m_diag, sp.cmd_jnt_pos,
                           sp.offset)  # fmt: skip
         self.reset()
+        if self._compiled_period:  # load it now (numba's cache), not in the first command-mode period
+            self._load_command_period()
 
     # -- construction helpers ------------------------------------------------------------------
     @staticmethod
@@ -200,6 +216,9 @@ class LwrEmulator:
         # the per-period command kernels read the last command through address tables (one array argument)
         self.setpoints.bind(self._last_cmd.floats, self._m_diag)
         self.checker.bind(self._last_cmd.floats, self.setpoints.q_target)
+        last = self._last_cmd
+        self._main_tab = cp.main_table((self.checker.table, self.setpoints.table, self.builder.end_table, last.floats,
+                                        last.krl.int, last.krl.real, self._identity, self.builder.bank_row))
         self.link.reset()
         self.program.reset()
         self.counters = {"misses": 0, "late": 0, "bad_commands": 0, "quality_fallbacks": 0, "limit_stops": 0}
@@ -225,6 +244,7 @@ class LwrEmulator:
         if self._spare is None:
             self._spare = Measurement()
             self._spare.copy_from(self._msr)
+            self._spare_tab = cp.message_table(self._spare).table
 
     def step(self, command: Command | None, answer_latency_s: float | None, record: bool = True) -> Measurement:
         """One sample period: apply ``command`` (the answer to MSR_k) and return MSR_k+1.
@@ -243,10 +263,20 @@ class LwrEmulator:
             if command is not None:
                 raise ValueError("step(record=False) bridges the period: command must be None")
             in_time = False
+        # the virtual human's contacts and visuals for the period: they read only the arm's state and the
+        # time, which nothing before the physics changes, so they come first (the compiled command
+        # period needs them before its physics)
+        self.human.update(self.time)
         cmd = self._last_cmd
         if in_time:
-            cmd.copy_from(command)
             self._refl = int(command.send_seq) & 0xFFFF
+            if (self._compiled_period and self.state == _CMD and self.strategy != _CARTESIAN
+                    and self.program.phase == _PHASE_COMMAND and self.link.quality != _UNACCEPTABLE
+                    and not self._pending_stop):  # fmt: skip
+                if self._command_period(command):
+                    return self._msr
+            else:
+                cmd.copy_from(command)
         # 2. quality fall back (and a bad command that came after its period's physics had started)
         if self._pending_stop:
             reason, self._pending_stop = self._pending_stop, ""
@@ -272,12 +302,7 @@ class LwrEmulator:
         else:
             self.setpoints.hold(self._m_diag)
         self._integrate()
-        if self._whole_ns:
-            self._time_ns += self._period_ns
-            self.time = self._time_ns / 1e9
-        else:
-            self.time = round(self.time + self.period, 9)
-        self._seq = (self._seq + 1) & 0xFFFF
+        self._advance_clock()
         # 6. safety (in the measurement's compiled call) and 7. MSR_k+1
         self._fill_measurement(check_limits=not self.arm.braked)
         return self._msr
@@ -405,28 +430,104 @@ class LwrEmulator:
         self._hold_here()
 
     def _integrate(self) -> None:
-        """One period of physics, torque loop and human forces (:mod:`anycontact.hal.sim.integrators`)."""
-        human = self.human
-        human.update(self.time)
+        """One period of physics, torque loop and human forces (:mod:`anycontact.hal.sim.integrators`; the
+        human's contacts were updated at the step's start)."""
         self.integrator.integrate(self.time, self._n_ticks)  # leaves arm.tau_J at the period's end
-        if human.active:
+        self._external_forces_done()
+
+    def _external_forces_done(self) -> None:
+        if self.human.active:
             self._external_on = True
         elif self._external_on:  # the last contact retired: clear its forces once, not every period
             self.arm.clear_external()
             self._external_on = False
+
+    def _advance_clock(self) -> None:
+        if self._whole_ns:
+            self._time_ns += self._period_ns
+            self.time = self._time_ns / 1e9
+        else:
+            self.time = round(self.time + self.period, 9)
+        self._seq = (self._seq + 1) & 0xFFFF
+
+    def _load_command_period(self) -> None:
+        """Call :func:`~anycontact.hal.sim.command_period.command_period_at` once with the argument types of
+        the real calls and the emulator's own command as the answer: it copies that onto itself and
+        stops at the KRL stage (request counter -1), so nothing changes."""
+        last = cp.message_table(self._last_cmd).table
+        cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0.0,
+                             self._n_ticks, False, False, False, False, 0.0, self.period)  # fmt: skip
+
+    def _command_period(self, command: Command) -> bool:
+        """Steps 1 and 3-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`);
+        the caller has checked the rest of the fast path's conditions (command mode, a joint strategy,
+        the program in COMMAND, quality not unacceptable, no pending stop). True when the period is
+        complete; False when :meth:`step` must go on from step 2 (the command has been copied)."""
+        cmd = self._last_cmd
+        flags = int(command.flags)
+        krl = command.krl
+        src = self._src
+        if src is None or command.floats is not src[0] or krl.int is not src[1] or krl.real is not src[2]:
+            try:
+                src = self._src = (command.floats, krl.int, krl.real, cp.message_table(command).table)
+            except ValueError:  # not the interface's arrays: the step-by-step path copies what it can
+                self._src = None
+                cmd.copy_from(command)
+                return False
+        if flags != self.checker.latched or self.rng is not self.builder.bank_rng:
+            cmd.copy_from(command)
+            return False
+        cmd.send_seq, cmd.refl_seq, cmd.flags, cmd.krl.bool_bits = (command.send_seq, command.refl_seq, command.flags,
+                                                                   krl.bool_bits)  # fmt: skip
+        arm = self.arm
+        period_tab, contact = self.integrator.prepare()
+        if self._whole_ns:
+            t_next = (self._time_ns + self._period_ns) / 1e9
+        else:
+            t_next = round(self.time + self.period, 9)
+        dst = self._msr_tab if self._spare is None else self._spare_tab
+        braked = arm.braked
+        args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags,
+                self.program.ack_counter, self.time, self._n_ticks, braked, arm.clamped, contact, not braked, t_next,
+                self.period)  # fmt: skip
+        code = cp.command_period_at(*args)
+        if code == cp.NEED_NOISE:
+            self.builder.refill(self.rng)
+            code = cp.command_period_at(*args)
+        if code == cp.REFUSED or code == cp.NEW_REQUEST:
+            return False
+        self.controller.joint_targets_written(self._n_ticks)
+        self._external_forces_done()
+        self._advance_clock()
+        if self._spare is not None:
+            self._msr, self._spare = self._spare, self._msr
+            self._msr_tab, self._spare_tab = self._spare_tab, self._msr_tab
+        if code == cp.LIMIT:
+            self._complete_measurement(True)
+        else:
+            self._interface_fields(self._msr)
+        return True
 
     def _fill_measurement(self, check_limits: bool = False) -> None:
         """MSR_k+1; with ``check_limits`` the limit monitor checks the true state first (in the same
         compiled call) and a violation brake-stops the arm before the measurement is taken."""
         if self._spare is not None:  # write MSR_k+1 into the back buffer; MSR_k stays as it was handed out
             self._msr, self._spare = self._spare, self._msr
+            self._msr_tab, self._spare_tab = self._spare_tab, self._msr_tab
+        self._complete_measurement(check_limits)
+
+    def _complete_measurement(self, check_limits: bool) -> None:
+        """:meth:`_fill_measurement` after the buffer swap."""
         m = self._msr
         if not self._measure(m, check_limits):
             arm = self.arm
             err, reason = self.limits.check(arm.q, arm.qd, arm.tau_J)  # which limit (the slow path)
             self._brake_stop(err, reason)
             self._measure(m, False)
-        # -- interface
+        self._interface_fields(m)
+
+    def _interface_fields(self, m: Measurement) -> None:
+        """The measurement's interface fields (FRI state, quality, statistics, KRL outputs, ...)."""
         link = self.link
         m.send_seq = self._seq
         m.refl_seq = self._refl

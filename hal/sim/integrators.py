@@ -166,18 +166,25 @@ class CompiledIntegrator:
         self.qvel_prev[:] = self.qvel
 
     def integrate(self, t0: float, n_ticks: int) -> None:
-        arm, human = self.arm, self.human
-        active = human.active
+        arm = self.arm
+        tab, contact = self.prepare()
+        # the switches as plain scalars (the kernel stores them): no numpy item writes per period
+        # run_period also writes the link bodies' xmat/xpos as after mj_step (those of the last step's start)
+        pk.run_period_at(tab, t0, n_ticks, self.controller.law, arm.braked, arm.clamped, contact)
+
+    def prepare(self) -> tuple[np.ndarray, bool]:
+        """The human's active contacts loaded into the kernel's rows (when they changed): the address
+        table of :func:`~anycontact.hal.sim.period_kernel.run_period_at` for them and whether there are
+        any, for a caller that runs the period itself (:mod:`anycontact.hal.sim.command_period`)."""
+        active = self.human.active
         nc = len(active)
         if nc and not self._loaded_are(active):
             if nc > MAX_CONTACTS:
                 raise ValueError(f"more than {MAX_CONTACTS} simultaneous human contacts")
+            # the active contacts' point_world / force_world become views on hout's rows: the
+            # kernel's contact points and forces reach them without a copy
             self._load_contacts(active)
-        # the switches as plain scalars (the kernel stores them): no numpy item writes per period
-        # the active contacts' point_world / force_world are views on hout's rows (_load_contacts): the
-        # kernel's contact points and forces reach them without a copy
-        # run_period also writes the link bodies' xmat/xpos as after mj_step (those of the last step's start)
-        pk.run_period_at(self._table_for(nc), t0, n_ticks, self.controller.law, arm.braked, arm.clamped, nc > 0)
+        return self._table_for(nc), nc > 0
 
     def _table_for(self, nc: int) -> np.ndarray:
         """run_period_at's address table for ``nc`` contacts (built on first use, then reused)."""

@@ -275,8 +275,10 @@ class MeasurementBuilder:
         # calls would draw them (the same numbers; a refill when the bank is used up or the
         # emulator's generator was replaced at reset)
         self._bank = np.zeros((NOISE_BANK_PERIODS, 2 if self.enc_noise > 0.0 else 1, n))
-        self._bank_rng: np.random.Generator | None = None
-        self._bank_row = 0
+        self.bank_rng: np.random.Generator | None = None  # the generator the bank was drawn from
+        # the next unused row of the bank, as an array so that a compiled caller can advance it
+        # (:func:`anycontact.hal.sim.command_period.command_period_at`)
+        self.bank_row = np.zeros(1, dtype=np.int64)
         self.temperature = np.full(n, params.temperature_ambient)
         self._scratch = np.zeros(scratch_size(n))  # period_end_kernel's work arrays (measurement_scratch)
         self._residual_arrays = self.residual.kernel_arrays()
@@ -291,7 +293,7 @@ class MeasurementBuilder:
 
     def reset(self) -> None:
         self.residual.reset()
-        self._bank_rng = None  # draw anew from whatever generator comes next
+        self.bank_rng = None  # draw anew from whatever generator comes next
         self.temperature[:] = self.params.temperature_ambient
 
     def set_limits(self, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -332,15 +334,28 @@ class MeasurementBuilder:
         ``check_limits``: the true state is checked against the bounds of :meth:`set_limits` first and
         a violation returns False with nothing measured or advanced (the caller stops the arm and
         measures again without the check); otherwise True."""
-        if rng is not self._bank_rng or self._bank_row == NOISE_BANK_PERIODS:
-            rng.standard_normal(out=self._bank)  # the next periods' draws, in the order they are used
-            self._bank_rng, self._bank_row = rng, 0
-        row = self._bank_row
+        if rng is not self.bank_rng or self.bank_row[0] == NOISE_BANK_PERIODS:
+            self.refill(rng)
+        row = int(self.bank_row[0])
         if self._table is None:
             raise RuntimeError("MeasurementBuilder.measure before bind()")
         krl = m.krl
         ok = period_end_at(self._table.table, check_limits, row, float(time), self._identity if cart is None else cart,
                            krl.int, krl.real, m.floats)  # fmt: skip
         if ok:
-            self._bank_row = row + 1
+            self.bank_row[0] = row + 1
         return ok
+
+    def refill(self, rng: np.random.Generator) -> None:
+        """Draw the next :data:`NOISE_BANK_PERIODS` periods of sensor noise from ``rng`` (in the order they
+        are used) and start at the bank's first row."""
+        rng.standard_normal(out=self._bank)
+        self.bank_rng = rng
+        self.bank_row[0] = 0
+
+    @property
+    def end_table(self) -> np.ndarray:
+        """:func:`period_end_at`'s address table (built by :meth:`bind`)."""
+        if self._table is None:
+            raise RuntimeError("MeasurementBuilder.end_table before bind()")
+        return self._table.table

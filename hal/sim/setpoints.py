@@ -133,6 +133,13 @@ class KrcSetpoints:
         self._table = AddressTable(arrays, "f" * len(TARGET_ARRAYS))
         self._bound = (cmd_floats, m_diag)
 
+    @property
+    def table(self) -> np.ndarray:
+        """:func:`joint_command_targets_at`'s address table (built by :meth:`bind`)."""
+        if self._table is None:
+            raise RuntimeError("KrcSetpoints.table before bind()")
+        return self._table.table
+
     def reset(self, q0: np.ndarray) -> None:
         cfg = self.config
         self.cmd_jnt_pos[:] = q0

@@ -1,0 +1,101 @@
+"""The emulated KRC's usual command-mode period in one compiled call.
+
+Why: in real-time pacing every Python-level call of a period costs several times its warm cost
+(cold caches after the sleep, :mod:`anycontact.bench.emulator`), and a period of a remote that
+answers in time, in a joint strategy, with nothing to switch, made five of them one after the other
+(the command copy, its check, the period targets, the physics, the measurement). Here they are one:
+:func:`command_period_at` runs, in the order of :meth:`anycontact.hal.sim.emulator.LwrEmulator.step`,
+
+1. the answer into the emulator's own command (float block, KRL ints and reals; the scalar
+   fields stay Python's);
+2. the KRC's check of it (:func:`~anycontact.hal.sim.command_check.joint_command_in_range_at`);
+3. the KRL program's only per-period question: is the request counter new;
+4. the period targets (:func:`~anycontact.hal.sim.setpoints.joint_command_targets_at`);
+5. the physics, torque loop and human forces (:func:`~anycontact.hal.sim.period_kernel.run_period_at`);
+6. the limit check and the measurement MSR_k+1 (:func:`~anycontact.hal.sim.krc_measurement.period_end_at`),
+
+with the same kernels, the same arrays and the same arithmetic as the step-by-step path, so the
+results are bit-identical. It stops early, returning where, whenever the emulator's Python has to
+decide something: a refused command (the controlled stop), a new KRL request (the program), a
+limit violation (the brake stop), or the noise bank used up (a refill from the generator). The
+stages before the stop have been done (a refused command has been copied, the checks change
+nothing), so the emulator continues its step-by-step path from there.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from anycontact.common import array_table as at
+from anycontact.common.array_table import AddressTable
+from anycontact.hal.interface import Command, Measurement
+from anycontact.hal.krl_channel import REQ_COUNTER
+from anycontact.hal.sim.command_check import joint_command_in_range_at
+from anycontact.hal.sim.krc_measurement import NOISE_BANK_PERIODS, period_end_at
+from anycontact.hal.sim.period_kernel import LAW_JOINT, run_period_at
+from anycontact.hal.sim.setpoints import joint_command_targets_at
+
+#: what :func:`command_period_at` returns: the whole period done, or the stage it stopped before
+DONE, REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE = 0, 1, 2, 3, 4
+#: the emulator's arrays that never change, in the order of :func:`command_period_at`'s ``main`` table:
+#: the three kernels' own address tables, the emulator's last command (float block, KRL ints, reals),
+#: the identity frame (cmdCartPosFriOffset outside strategy 20) and the noise bank's next row
+MAIN_ARRAYS = ("check_table", "targets_table", "end_table", "cmd_floats", "cmd_krl_int", "cmd_krl_real", "identity",
+               "bank_row")  # fmt: skip
+MAIN_LAYOUT = "iiifjffi"
+#: a command's or a measurement's arrays in a ``src`` / ``dst`` table: float block, KRL ints, KRL reals
+MESSAGE_LAYOUT = "fjf"
+
+
+@nb.njit(cache=True)
+def command_period_at(main, period, src, dst, position, flags, ack_counter, t0, n_ticks, braked, clamped, contact,
+                      check_limits, t_next, period_s):  # fmt: skip
+    """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
+    run_period_at's table for the active contacts; ``src``: the answer's arrays, ``dst``: the arrays of
+    the measurement to write (:data:`MESSAGE_LAYOUT`). ``position``: strategy 10 (else 30); ``flags``: the
+    command's cmdFlags (latched, checked equal by the caller); ``ack_counter``: the last KRL request the
+    program acted on; ``t0`` / ``t_next``: the KRC times of the period's start and of MSR_k+1 [s];
+    ``period_s`` [s]. Returns :data:`DONE` or the stage it stopped before (REFUSED, NEW_REQUEST, LIMIT,
+    NEED_NOISE)."""
+    bank_row = at.i64_1d(main, 7)
+    row = bank_row[0]
+    if row >= NOISE_BANK_PERIODS:
+        return NEED_NOISE
+    # 1. the answer becomes the emulator's command
+    cmd, s = at.f64_1d(main, 3), at.f64_1d(src, 0)
+    for i in range(cmd.shape[0]):
+        cmd[i] = s[i]
+    cmd_int, s_int = at.i32_1d(main, 4), at.i32_1d(src, 1)
+    for i in range(cmd_int.shape[0]):
+        cmd_int[i] = s_int[i]
+    cmd_real, s_real = at.f64_1d(main, 5), at.f64_1d(src, 2)
+    for i in range(cmd_real.shape[0]):
+        cmd_real[i] = s_real[i]
+    # 2. the KRC's check, 3. the KRL program has nothing new to act on
+    if not joint_command_in_range_at(at.i64_2d(main, 0), position, flags):
+        return REFUSED
+    if cmd_int[REQ_COUNTER] != ack_counter:
+        return NEW_REQUEST
+    # 4. targets, 5. physics
+    joint_command_targets_at(at.i64_2d(main, 1), flags, position, period_s)
+    run_period_at(period, t0, n_ticks, LAW_JOINT, braked, clamped, contact)
+    # 6. limits and MSR_k+1
+    if not period_end_at(at.i64_2d(main, 2), check_limits, row, t_next, at.f64_1d(main, 6), at.i32_1d(dst, 1),
+                         at.f64_1d(dst, 2), at.f64_1d(dst, 0)):  # fmt: skip
+        return LIMIT
+    bank_row[0] = row + 1
+    return DONE
+
+
+def main_table(arrays: tuple[np.ndarray, ...]) -> AddressTable:
+    """The ``main`` table of :data:`MAIN_ARRAYS` (arrays in that order)."""
+    if len(arrays) != len(MAIN_ARRAYS):
+        raise ValueError(f"command_period main table: {len(arrays)} arrays, expected {len(MAIN_ARRAYS)}")
+    return AddressTable(arrays, MAIN_LAYOUT)
+
+
+def message_table(msg: Command | Measurement) -> AddressTable:
+    """A command's or measurement's ``src`` / ``dst`` table (:data:`MESSAGE_LAYOUT`); ValueError when its
+    arrays are not of the interface's types."""
+    return AddressTable((msg.floats, msg.krl.int, msg.krl.real), MESSAGE_LAYOUT)
