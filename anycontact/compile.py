@@ -30,6 +30,7 @@ KERNEL_MODULES = (
     "common/recording/depth_codec_kernels.py",
     "hal/sim/cartesian.py",
     "hal/sim/command_check.py",
+    "hal/sim/command_period.py",
     "hal/sim/krc_measurement.py",
     "hal/sim/period_kernel.py",
     "hal/sim/rigid_body.py",

@@ -12,7 +12,8 @@ answers in time, in a joint strategy, with nothing to switch, made five of them 
 3. the KRL program's only per-period question: is the request counter new;
 4. the period targets (:func:`~anycontact.hal.sim.setpoints.joint_command_targets_at`);
 5. the physics, torque loop and human forces (:func:`~anycontact.hal.sim.period_kernel.run_period_at`);
-6. the limit check and the measurement MSR_k+1 (:func:`~anycontact.hal.sim.krc_measurement.period_end_at`),
+6. the limit check and the measurement MSR_k+1 (:func:`~anycontact.hal.sim.krc_measurement.period_end_at`)
+   with the KRL program's outputs (:meth:`~anycontact.hal.sim.krl_program.KrlProgram.write_outputs`' four ints),
 
 with the same kernels, the same arrays and the same arithmetic as the step-by-step path, so the
 results are bit-identical. It stops early, returning where, whenever the emulator's Python has to
@@ -30,7 +31,7 @@ import numpy as np
 from anycontact.common import array_table as at
 from anycontact.common.array_table import AddressTable
 from anycontact.hal.interface import Command, Measurement
-from anycontact.hal.krl_channel import REQ_COUNTER
+from anycontact.hal.krl_channel import ACT_COUNTER, ACT_ERROR, ACT_PHASE, ACT_STRATEGY, REQ_COUNTER
 from anycontact.hal.sim.command_check import joint_command_in_range_at
 from anycontact.hal.sim.krc_measurement import NOISE_BANK_PERIODS, period_end_at
 from anycontact.hal.sim.period_kernel import LAW_JOINT, run_period_at
@@ -49,15 +50,15 @@ MESSAGE_LAYOUT = "fjf"
 
 
 @nb.njit(cache=True)
-def command_period_at(main, period, src, dst, position, flags, ack_counter, t0, n_ticks, braked, clamped, contact,
-                      check_limits, t_next, period_s):  # fmt: skip
+def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_phase, act_error, t0,
+                      n_ticks, braked, clamped, contact, check_limits, t_next, period_s):  # fmt: skip
     """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
     run_period_at's table for the active contacts; ``src``: the answer's arrays, ``dst``: the arrays of
     the measurement to write (:data:`MESSAGE_LAYOUT`). ``position``: strategy 10 (else 30); ``flags``: the
     command's cmdFlags (latched, checked equal by the caller); ``ack_counter``: the last KRL request the
-    program acted on; ``t0`` / ``t_next``: the KRC times of the period's start and of MSR_k+1 [s];
-    ``period_s`` [s]. Returns :data:`DONE` or the stage it stopped before (REFUSED, NEW_REQUEST, LIMIT,
-    NEED_NOISE)."""
+    program acted on, ``act_*`` its other outputs (strategy, phase, error); ``t0`` / ``t_next``: the KRC
+    times of the period's start and of MSR_k+1 [s]; ``period_s`` [s]. Returns :data:`DONE` or the stage
+    it stopped before (REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE)."""
     bank_row = at.i64_1d(main, 7)
     row = bank_row[0]
     if row >= NOISE_BANK_PERIODS:
@@ -85,6 +86,9 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, t0, 
                          at.f64_1d(dst, 2), at.f64_1d(dst, 0)):  # fmt: skip
         return LIMIT
     bank_row[0] = row + 1
+    out = at.i32_1d(dst, 1)
+    out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, act_phase, act_error
+    out[ACT_COUNTER] = ack_counter
     return DONE
 
 

@@ -102,6 +102,7 @@ _CONTROL = {int(s): c for s, c in STRATEGY_CONTROL.items()}
 # enum members as module constants: an Enum class attribute lookup costs ~0.3 us, several per period
 _CMD, _UNACCEPTABLE, _OK, _OTHER = FriState.CMD, FriQuality.UNACCEPTABLE, FriQuality.OK, RobotControl.OTHER
 _PHASE_COMMAND = KrlPhase.COMMAND
+_PHASE_COMMAND_INT = int(KrlPhase.COMMAND)
 
 
 class LwrEmulator:
@@ -455,8 +456,8 @@ class LwrEmulator:
         the real calls and the emulator's own command as the answer: it copies that onto itself and
         stops at the KRL stage (request counter -1), so nothing changes."""
         last = cp.message_table(self._last_cmd).table
-        cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0.0,
-                             self._n_ticks, False, False, False, False, 0.0, self.period)  # fmt: skip
+        cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0, 0,
+                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period)  # fmt: skip
 
     def _command_period(self, command: Command) -> bool:
         """Steps 1 and 3-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`);
@@ -487,9 +488,10 @@ class LwrEmulator:
             t_next = round(self.time + self.period, 9)
         dst = self._msr_tab if self._spare is None else self._spare_tab
         braked = arm.braked
-        args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags,
-                self.program.ack_counter, self.time, self._n_ticks, braked, arm.clamped, contact, not braked, t_next,
-                self.period)  # fmt: skip
+        prog = self.program
+        args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
+                prog.strategy, _PHASE_COMMAND_INT, int(prog.error), self.time, self._n_ticks, braked, arm.clamped,
+                contact, not braked, t_next, self.period)  # fmt: skip
         code = cp.command_period_at(*args)
         if code == cp.NEED_NOISE:
             self.builder.refill(self.rng)
@@ -498,14 +500,17 @@ class LwrEmulator:
             return False
         self.controller.joint_targets_written(self._n_ticks)
         self._external_forces_done()
-        self._advance_clock()
+        if self._whole_ns:  # the clock to MSR_k+1 (_advance_clock with the time computed above)
+            self._time_ns += self._period_ns
+        self.time = t_next
+        self._seq = (self._seq + 1) & 0xFFFF
         if self._spare is not None:
             self._msr, self._spare = self._spare, self._msr
             self._msr_tab, self._spare_tab = self._spare_tab, self._msr_tab
         if code == cp.LIMIT:
             self._complete_measurement(True)
         else:
-            self._interface_fields(self._msr)
+            self._interface_fields(self._msr)  # the KRL outputs were written by the compiled call
         return True
 
     def _fill_measurement(self, check_limits: bool = False) -> None:
@@ -525,9 +530,10 @@ class LwrEmulator:
             self._brake_stop(err, reason)
             self._measure(m, False)
         self._interface_fields(m)
+        self.program.write_outputs(m.krl.int)  # the ints and reals were zeroed by _measure
 
     def _interface_fields(self, m: Measurement) -> None:
-        """The measurement's interface fields (FRI state, quality, statistics, KRL outputs, ...)."""
+        """The measurement's interface fields (FRI state, quality, statistics, ...) but the KRL outputs."""
         link = self.link
         m.send_seq = self._seq
         m.refl_seq = self._refl
@@ -542,7 +548,6 @@ class LwrEmulator:
         m.control = _CONTROL.get(self.strategy, _OTHER) if self.power else _OTHER
         m.error = self.error
         m.warning = 1 if link.quality < _OK else 0
-        self.program.write_outputs(m.krl.int)  # the ints and reals were zeroed by _measure
         m.krl.bool_bits = 0
         m.recv_ns = 0
 

@@ -184,7 +184,8 @@ class CompiledIntegrator:
             # the active contacts' point_world / force_world become views on hout's rows: the
             # kernel's contact points and forces reach them without a copy
             self._load_contacts(active)
-        return self._table_for(nc), nc > 0
+        tab = self._tables[nc]  # built once per contact count (_table_for), inline: one call less a period
+        return (tab.table if tab is not None else self._table_for(nc)), nc > 0
 
     def _table_for(self, nc: int) -> np.ndarray:
         """run_period_at's address table for ``nc`` contacts (built on first use, then reused)."""
