@@ -27,8 +27,9 @@ def _run(compiled: bool, monkeypatch: pytest.MonkeyPatch) -> tuple[list, dict, l
         real = cp.command_period_at
 
         def counted(*args):
-            codes.append(real(*args))
-            return codes[-1]
+            out = real(*args)
+            codes.append(out[0])  # (return code, what the hand's placement returned)
+            return out
 
         monkeypatch.setattr(cp, "command_period_at", counted)
     emu = LwrEmulator(EmulatorConfig(scenario="paper_impedance_pushes", seed=7, encoder_noise_std=1e-5))

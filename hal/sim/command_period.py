@@ -11,7 +11,9 @@ answers in time, in a joint strategy, with nothing to switch, made five of them 
 2. the KRC's check of it (:func:`~anycontact.hal.sim.command_check.joint_command_in_range_at`);
 3. the KRL program's only per-period question: is the request counter new;
 4. the period targets (:func:`~anycontact.hal.sim.setpoints.joint_command_targets_at`);
-5. the physics, torque loop and human forces (:func:`~anycontact.hal.sim.period_kernel.run_period_at`);
+5. the virtual hand placed on the contact it stays on (:func:`~anycontact.hal.sim.human.place_touching_at`,
+   deferred by :meth:`~anycontact.hal.sim.human.VirtualHuman.update`), then the physics, torque loop and
+   human forces (:func:`~anycontact.hal.sim.period_kernel.run_period_at`);
 6. the limit check and the measurement MSR_k+1 (:func:`~anycontact.hal.sim.krc_measurement.period_end_at`)
    with the KRL program's outputs (:meth:`~anycontact.hal.sim.krl_program.KrlProgram.write_outputs`' four ints),
 
@@ -33,6 +35,7 @@ from anycontact.common.array_table import AddressTable
 from anycontact.hal.interface import Command, Measurement
 from anycontact.hal.krl_channel import ACT_COUNTER, ACT_ERROR, ACT_PHASE, ACT_STRATEGY, REQ_COUNTER
 from anycontact.hal.sim.command_check import joint_command_in_range_at
+from anycontact.hal.sim.human import PLACED_NOTHING, place_touching_at
 from anycontact.hal.sim.krc_measurement import NOISE_BANK_PERIODS, period_end_at
 from anycontact.hal.sim.period_kernel import LAW_JOINT, run_period_at
 from anycontact.hal.sim.setpoints import joint_command_targets_at
@@ -51,18 +54,20 @@ MESSAGE_LAYOUT = "fjf"
 
 @nb.njit(cache=True)
 def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_phase, act_error, t0,
-                      n_ticks, braked, clamped, contact, check_limits, t_next, period_s):  # fmt: skip
+                      n_ticks, braked, clamped, contact, check_limits, t_next, period_s, place, vis, point, body,
+                      hand_i, forearm_i):  # fmt: skip
     """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
     run_period_at's table for the active contacts; ``src``: the answer's arrays, ``dst``: the arrays of
     the measurement to write (:data:`MESSAGE_LAYOUT`). ``position``: strategy 10 (else 30); ``flags``: the
     command's cmdFlags (latched, checked equal by the caller); ``ack_counter``: the last KRL request the
     program acted on, ``act_*`` its other outputs (strategy, phase, error); ``t0`` / ``t_next``: the KRC
-    times of the period's start and of MSR_k+1 [s]; ``period_s`` [s]. Returns :data:`DONE` or the stage
-    it stopped before (REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE)."""
+    times of the period's start and of MSR_k+1 [s]; ``period_s`` [s]; with ``place``, place_touching_at's
+    arguments ``vis`` ... ``forearm_i``. Returns (:data:`DONE` or the stage it stopped before: REFUSED,
+    NEW_REQUEST, LIMIT, NEED_NOISE; what the hand's placement returned, PLACED_NOTHING when none)."""
     bank_row = at.i64_1d(main, 7)
     row = bank_row[0]
     if row >= NOISE_BANK_PERIODS:
-        return NEED_NOISE
+        return NEED_NOISE, PLACED_NOTHING
     # 1. the answer becomes the emulator's command
     cmd, s = at.f64_1d(main, 3), at.f64_1d(src, 0)
     for i in range(cmd.shape[0]):
@@ -75,21 +80,22 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
         cmd_real[i] = s_real[i]
     # 2. the KRC's check, 3. the KRL program has nothing new to act on
     if not joint_command_in_range_at(at.i64_2d(main, 0), position, flags):
-        return REFUSED
+        return REFUSED, PLACED_NOTHING
     if cmd_int[REQ_COUNTER] != ack_counter:
-        return NEW_REQUEST
+        return NEW_REQUEST, PLACED_NOTHING
     # 4. targets, 5. physics
     joint_command_targets_at(at.i64_2d(main, 1), flags, position, period_s)
+    moved = place_touching_at(vis, point, body, hand_i, forearm_i) if place else PLACED_NOTHING
     run_period_at(period, t0, n_ticks, LAW_JOINT, braked, clamped, contact)
     # 6. limits and MSR_k+1
     if not period_end_at(at.i64_2d(main, 2), check_limits, row, t_next, at.f64_1d(main, 6), at.i32_1d(dst, 1),
                          at.f64_1d(dst, 2), at.f64_1d(dst, 0)):  # fmt: skip
-        return LIMIT
+        return LIMIT, moved
     bank_row[0] = row + 1
     out = at.i32_1d(dst, 1)
     out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, act_phase, act_error
     out[ACT_COUNTER] = ack_counter
-    return DONE
+    return DONE, moved
 
 
 def main_table(arrays: tuple[np.ndarray, ...]) -> AddressTable:

@@ -65,7 +65,7 @@ from anycontact.hal.sim import command_period as cp
 from anycontact.hal.sim.command_check import CommandCheck
 from anycontact.hal.sim.config import EmulatorConfig
 from anycontact.hal.sim.fri_timing import FriLinkStatistics
-from anycontact.hal.sim.human import Scenario, VirtualHuman, load_scenario
+from anycontact.hal.sim.human import PLACED_NEW_DIRECTION, ActiveContact, Scenario, VirtualHuman, load_scenario
 from anycontact.hal.sim.integrators import CompiledIntegrator, ReferenceIntegrator
 from anycontact.hal.sim.krc_measurement import MeasurementBuilder
 from anycontact.hal.sim.krl_program import KrlProgram
@@ -169,6 +169,8 @@ class LwrEmulator:
         self._src: tuple | None = None  # (answer's float block, KRL ints, KRL reals, its table)
         self._identity = IDENTITY_FRAME.copy()
         self._main_tab: AddressTable | None = None  # built by reset (the last command is new there)
+        # the compiled call's hand-placement arguments when it places no hand: (place, table, point, body, ids)
+        self._no_touching = (False, np.zeros((8, 5), dtype=np.int64), np.zeros(3), 0, -1, -1)
         self._last_cmd = Command()
         self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
@@ -266,18 +268,20 @@ class LwrEmulator:
             in_time = False
         # the virtual human's contacts and visuals for the period: they read only the arm's state and the
         # time, which nothing before the physics changes, so they come first (the compiled command
-        # period needs them before its physics)
-        self.human.update(self.time)
+        # period needs them before its physics; it also places the hand when it stays on its contact)
+        touching = self.human.update(self.time, self._compiled_period)
         cmd = self._last_cmd
         if in_time:
             self._refl = int(command.send_seq) & 0xFFFF
             if (self._compiled_period and self.state == _CMD and self.strategy != _CARTESIAN
                     and self.program.phase == _PHASE_COMMAND and self.link.quality != _UNACCEPTABLE
                     and not self._pending_stop):  # fmt: skip
-                if self._command_period(command):
+                if self._command_period(command, touching):
                     return self._msr
             else:
                 cmd.copy_from(command)
+        if touching is not None:  # the compiled command period did not get to its physics
+            self.human.place_touching(touching)
         # 2. quality fall back (and a bad command that came after its period's physics had started)
         if self._pending_stop:
             reason, self._pending_stop = self._pending_stop, ""
@@ -457,13 +461,15 @@ class LwrEmulator:
         stops at the KRL stage (request counter -1), so nothing changes."""
         last = cp.message_table(self._last_cmd).table
         cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0, 0,
-                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period)  # fmt: skip
+                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period,
+                             *self._no_touching)  # fmt: skip
 
-    def _command_period(self, command: Command) -> bool:
+    def _command_period(self, command: Command, touching: ActiveContact | None) -> bool:
         """Steps 1 and 3-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`);
         the caller has checked the rest of the fast path's conditions (command mode, a joint strategy,
         the program in COMMAND, quality not unacceptable, no pending stop). True when the period is
-        complete; False when :meth:`step` must go on from step 2 (the command has been copied)."""
+        complete; False when :meth:`step` must go on from step 2 (the command has been copied, the hand
+        not placed on ``touching``, the contact whose placement the human deferred)."""
         cmd = self._last_cmd
         flags = int(command.flags)
         krl = command.krl
@@ -489,15 +495,18 @@ class LwrEmulator:
         dst = self._msr_tab if self._spare is None else self._spare_tab
         braked = arm.braked
         prog = self.program
+        touch = self._no_touching if touching is None else (True, *self.human.touching_args(touching))
         args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
                 prog.strategy, _PHASE_COMMAND_INT, int(prog.error), self.time, self._n_ticks, braked, arm.clamped,
-                contact, not braked, t_next, self.period)  # fmt: skip
-        code = cp.command_period_at(*args)
+                contact, not braked, t_next, self.period, *touch)  # fmt: skip
+        code, moved = cp.command_period_at(*args)
         if code == cp.NEED_NOISE:
             self.builder.refill(self.rng)
-            code = cp.command_period_at(*args)
+            code, moved = cp.command_period_at(*args)
         if code == cp.REFUSED or code == cp.NEW_REQUEST:
             return False
+        if moved == PLACED_NEW_DIRECTION:
+            self.human.touching_placed(touching, moved)
         self.controller.joint_targets_written(self._n_ticks)
         self._external_forces_done()
         if self._whole_ns:  # the clock to MSR_k+1 (_advance_clock with the time computed above)

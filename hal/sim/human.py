@@ -704,8 +704,13 @@ class VirtualHuman:
         return out
 
     # -- per FRI period ------------------------------------------------------------------------
-    def update(self, t: float) -> None:
-        """Activate / retire contacts at KRC time ``t`` and place the visual hand and forearm."""
+    def update(self, t: float, defer_touching: bool = False) -> ActiveContact | None:
+        """Activate / retire contacts at KRC time ``t`` and place the visual hand and forearm.
+
+        ``defer_touching``: when the hand stays on the contact it was placed on last period (the one
+        compiled placement, :func:`place_touching_at`), leave that to the caller and return the contact:
+        the caller places it before the period's physics, with :meth:`place_touching` or in its own
+        compiled call (:func:`touching_args`, then :meth:`touching_placed`). Otherwise None."""
         contacts = self.scenario.contacts
         while self._next < len(contacts) and contacts[self._next].t_start <= t + 1e-12:
             spec = contacts[self._next]
@@ -729,11 +734,25 @@ class VirtualHuman:
             tab = active[0].visual_table if active else None
             if tab is None:
                 self._place_visuals(t)
+            elif defer_touching:
+                return active[0]
             else:  # the hand stays on the contact it was placed on last period: one compiled call
-                a = active[0]
-                moved = place_touching_at(tab, a.point_world, a.body, self._hand_mocap, self._forearm_mocap)
-                if moved == PLACED_NEW_DIRECTION:
-                    self._orient(a.spec.direction)
+                self.place_touching(active[0])
+        return None
+
+    def place_touching(self, a: ActiveContact) -> None:
+        """The hand on ``a``, the contact it was placed on last period (what :meth:`update` deferred)."""
+        self.touching_placed(a, place_touching_at(a.visual_table, a.point_world, a.body, self._hand_mocap,
+                                                  self._forearm_mocap))  # fmt: skip
+
+    def touching_args(self, a: ActiveContact) -> tuple[np.ndarray, np.ndarray, int, int, int]:
+        """:func:`place_touching_at`'s arguments for a deferred contact ``a`` (for a compiled caller)."""
+        return a.visual_table, a.point_world, a.body, self._hand_mocap, self._forearm_mocap
+
+    def touching_placed(self, a: ActiveContact, moved: int) -> None:
+        """After :func:`place_touching_at` placed the hand on ``a``: ``moved`` is what it returned."""
+        if moved == PLACED_NEW_DIRECTION:
+            self._orient(a.spec.direction)
 
     def _place_visuals(self, t: float) -> None:
         if self.active:
