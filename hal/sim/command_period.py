@@ -6,9 +6,11 @@ answers in time, in a joint strategy, with nothing to switch, made five of them 
 (the command copy, its check, the period targets, the physics, the measurement). Here they are one:
 :func:`command_period_at` runs, in the order of :meth:`anycontact.hal.sim.emulator.LwrEmulator.step`,
 
+0. the answer's latency into the FRI statistics and quality (:func:`~anycontact.hal.sim.fri_timing.record_packet`);
 1. the answer into the emulator's own command (float block, KRL ints and reals; the scalar
    fields stay Python's);
-2. the KRC's check of it (:func:`~anycontact.hal.sim.command_check.joint_command_in_range_at`);
+2. quality unacceptable? and the KRC's check of the command
+   (:func:`~anycontact.hal.sim.command_check.joint_command_in_range_at`);
 3. the KRL program's only per-period question: is the request counter new;
 4. the period targets (:func:`~anycontact.hal.sim.setpoints.joint_command_targets_at`);
 5. the virtual hand placed on the contact it stays on (:func:`~anycontact.hal.sim.human.place_touching_at`,
@@ -19,8 +21,9 @@ answers in time, in a joint strategy, with nothing to switch, made five of them 
 
 with the same kernels, the same arrays and the same arithmetic as the step-by-step path, so the
 results are bit-identical. It stops early, returning where, whenever the emulator's Python has to
-decide something: a refused command (the controlled stop), a new KRL request (the program), a
-limit violation (the brake stop), or the noise bank used up (a refill from the generator). The
+decide something: a missed answer, quality unacceptable (the fall back), a refused command (the
+controlled stop), a new KRL request (the program), a limit violation (the brake stop), or the noise
+bank used up (a refill from the generator, before anything is done). The
 stages before the stop have been done (a refused command has been copied, the checks change
 nothing), so the emulator continues its step-by-step path from there.
 """
@@ -35,19 +38,21 @@ from anycontact.common.array_table import AddressTable
 from anycontact.hal.interface import Command, Measurement
 from anycontact.hal.krl_channel import ACT_COUNTER, ACT_ERROR, ACT_PHASE, ACT_STRATEGY, REQ_COUNTER
 from anycontact.hal.sim.command_check import joint_command_in_range_at
+from anycontact.hal.sim.fri_timing import I_QUALITY, record_packet
 from anycontact.hal.sim.human import PLACED_NOTHING, place_touching_at
 from anycontact.hal.sim.krc_measurement import NOISE_BANK_PERIODS, period_end_at
 from anycontact.hal.sim.period_kernel import LAW_JOINT, run_period_at
 from anycontact.hal.sim.setpoints import joint_command_targets_at
 
 #: what :func:`command_period_at` returns: the whole period done, or the stage it stopped before
-DONE, REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE = 0, 1, 2, 3, 4
+DONE, REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE, MISSED, FALLBACK = 0, 1, 2, 3, 4, 5, 6
 #: the emulator's arrays that never change, in the order of :func:`command_period_at`'s ``main`` table:
 #: the three kernels' own address tables, the emulator's last command (float block, KRL ints, reals),
-#: the identity frame (cmdCartPosFriOffset outside strategy 20) and the noise bank's next row
+#: the identity frame (cmdCartPosFriOffset outside strategy 20), the noise bank's next row and the FRI
+#: statistics' state and level bounds (:class:`~anycontact.hal.sim.fri_timing.FriLinkStatistics`)
 MAIN_ARRAYS = ("check_table", "targets_table", "end_table", "cmd_floats", "cmd_krl_int", "cmd_krl_real", "identity",
-               "bank_row")  # fmt: skip
-MAIN_LAYOUT = "iiifjffi"
+               "bank_row", "fri_state_f", "fri_state_i", "fri_bounds")  # fmt: skip
+MAIN_LAYOUT = "iiifjffifif"
 #: a command's or a measurement's arrays in a ``src`` / ``dst`` table: float block, KRL ints, KRL reals
 MESSAGE_LAYOUT = "fjf"
 
@@ -55,19 +60,24 @@ MESSAGE_LAYOUT = "fjf"
 @nb.njit(cache=True)
 def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_phase, act_error, t0,
                       n_ticks, braked, clamped, contact, check_limits, t_next, period_s, place, vis, point, body,
-                      hand_i, forearm_i):  # fmt: skip
+                      hand_i, forearm_i, latency, window):  # fmt: skip
     """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
     run_period_at's table for the active contacts; ``src``: the answer's arrays, ``dst``: the arrays of
     the measurement to write (:data:`MESSAGE_LAYOUT`). ``position``: strategy 10 (else 30); ``flags``: the
     command's cmdFlags (latched, checked equal by the caller); ``ack_counter``: the last KRL request the
     program acted on, ``act_*`` its other outputs (strategy, phase, error); ``t0`` / ``t_next``: the KRC
     times of the period's start and of MSR_k+1 [s]; ``period_s`` [s]; with ``place``, place_touching_at's
-    arguments ``vis`` ... ``forearm_i``. Returns (:data:`DONE` or the stage it stopped before: REFUSED,
-    NEW_REQUEST, LIMIT, NEED_NOISE; what the hand's placement returned, PLACED_NOTHING when none)."""
+    arguments ``vis`` ... ``forearm_i``; the answer's ``latency`` [s] (NaN: none) for the FRI statistics
+    of ``window`` packets. Returns (:data:`DONE` or the stage it stopped before: NEED_NOISE, MISSED,
+    FALLBACK, REFUSED, NEW_REQUEST, LIMIT; what the hand's placement returned, PLACED_NOTHING when none)."""
     bank_row = at.i64_1d(main, 7)
     row = bank_row[0]
     if row >= NOISE_BANK_PERIODS:
         return NEED_NOISE, PLACED_NOTHING
+    # 0. the FRI statistics
+    fri_f, fri_i = at.f64_1d(main, 8), at.i64_1d(main, 9)
+    if not record_packet(fri_f, fri_i, at.f64_1d(main, 10), window, period_s, latency):
+        return MISSED, PLACED_NOTHING
     # 1. the answer becomes the emulator's command
     cmd, s = at.f64_1d(main, 3), at.f64_1d(src, 0)
     for i in range(cmd.shape[0]):
@@ -78,7 +88,9 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
     cmd_real, s_real = at.f64_1d(main, 5), at.f64_1d(src, 2)
     for i in range(cmd_real.shape[0]):
         cmd_real[i] = s_real[i]
-    # 2. the KRC's check, 3. the KRL program has nothing new to act on
+    # 2. quality and the KRC's check, 3. the KRL program has nothing new to act on
+    if fri_i[2 * window + I_QUALITY] == 0:  # UNACCEPTABLE
+        return FALLBACK, PLACED_NOTHING
     if not joint_command_in_range_at(at.i64_2d(main, 0), position, flags):
         return REFUSED, PLACED_NOTHING
     if cmd_int[REQ_COUNTER] != ack_counter:

@@ -44,6 +44,7 @@ only in monitor mode through the KRL program; the measurement's fields are docum
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +104,7 @@ _CONTROL = {int(s): c for s, c in STRATEGY_CONTROL.items()}
 _CMD, _UNACCEPTABLE, _OK, _OTHER = FriState.CMD, FriQuality.UNACCEPTABLE, FriQuality.OK, RobotControl.OTHER
 _PHASE_COMMAND = KrlPhase.COMMAND
 _PHASE_COMMAND_INT = int(KrlPhase.COMMAND)
+_NOT_RUN = -1  # LwrEmulator.step: the compiled command period was not called (or returned before recording)
 
 
 class LwrEmulator:
@@ -219,9 +221,10 @@ class LwrEmulator:
         # the per-period command kernels read the last command through address tables (one array argument)
         self.setpoints.bind(self._last_cmd.floats, self._m_diag)
         self.checker.bind(self._last_cmd.floats, self.setpoints.q_target)
-        last = self._last_cmd
+        last, link = self._last_cmd, self.link
         self._main_tab = cp.main_table((self.checker.table, self.setpoints.table, self.builder.end_table, last.floats,
-                                        last.krl.int, last.krl.real, self._identity, self.builder.bank_row))
+                                        last.krl.int, last.krl.real, self._identity, self.builder.bank_row,
+                                        link.state_f, link.state_i, link.bounds))
         self.link.reset()
         self.program.reset()
         self.counters = {"misses": 0, "late": 0, "bad_commands": 0, "quality_fallbacks": 0, "limit_stops": 0}
@@ -255,30 +258,33 @@ class LwrEmulator:
         ``record=False`` (with ``command=None``): the period is bridged but the answer's fate is
         not known yet: the caller reports it with :meth:`record_answer` before sending MSR_k+1
         (the UDP KRC, whose physics had to start before an answer that may still arrive in time)."""
-        if record:
-            lat = None if command is None else answer_latency_s
-            in_time = self.link.record(lat)
-            if not in_time:
-                self.counters["misses"] += 1
-                if command is not None:
-                    self.counters["late"] += 1
-        else:
-            if command is not None:
-                raise ValueError("step(record=False) bridges the period: command must be None")
-            in_time = False
+        if not record and command is not None:
+            raise ValueError("step(record=False) bridges the period: command must be None")
         # the virtual human's contacts and visuals for the period: they read only the arm's state and the
         # time, which nothing before the physics changes, so they come first (the compiled command
         # period needs them before its physics; it also places the hand when it stays on its contact)
         touching = self.human.update(self.time, self._compiled_period)
+        code = _NOT_RUN
+        if (record and command is not None and self._compiled_period and self.state == _CMD
+                and self.strategy != _CARTESIAN and self.program.phase == _PHASE_COMMAND
+                and not self._pending_stop):  # fmt: skip
+            code = self._command_period(command, answer_latency_s, touching)
+            if code == cp.DONE or code == cp.LIMIT:
+                return self._msr
+        if code != _NOT_RUN:  # the compiled call recorded the answer (and copied it if it was in time)
+            in_time = code != cp.MISSED
+        elif record:
+            in_time = self.link.record(None if command is None else answer_latency_s)
+        else:
+            in_time = False
+        if not in_time and record:
+            self.counters["misses"] += 1
+            if command is not None:
+                self.counters["late"] += 1
         cmd = self._last_cmd
         if in_time:
             self._refl = int(command.send_seq) & 0xFFFF
-            if (self._compiled_period and self.state == _CMD and self.strategy != _CARTESIAN
-                    and self.program.phase == _PHASE_COMMAND and self.link.quality != _UNACCEPTABLE
-                    and not self._pending_stop):  # fmt: skip
-                if self._command_period(command, touching):
-                    return self._msr
-            else:
+            if code == _NOT_RUN:
                 cmd.copy_from(command)
         if touching is not None:  # the compiled command period did not get to its physics
             self.human.place_touching(touching)
@@ -457,20 +463,24 @@ class LwrEmulator:
 
     def _load_command_period(self) -> None:
         """Call :func:`~anycontact.hal.sim.command_period.command_period_at` once with the argument types of
-        the real calls and the emulator's own command as the answer: it copies that onto itself and
-        stops at the KRL stage (request counter -1), so nothing changes."""
+        the real calls and the emulator's own command as the answer, missed: it records the miss and stops,
+        and the FRI statistics' state is put back as it was."""
+        link = self.link
+        saved = link.state_f.copy(), link.state_i.copy()
         last = cp.message_table(self._last_cmd).table
         cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0, 0,
-                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period,
-                             *self._no_touching)  # fmt: skip
+                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period, *self._no_touching,
+                             math.nan, self.link.window)  # fmt: skip
+        link.state_f[:], link.state_i[:] = saved
+        link.sync()
 
-    def _command_period(self, command: Command, touching: ActiveContact | None) -> bool:
-        """Steps 1 and 3-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`);
-        the caller has checked the rest of the fast path's conditions (command mode, a joint strategy,
-        the program in COMMAND, quality not unacceptable, no pending stop). True when the period is
-        complete; False when :meth:`step` must go on from step 2 (the command has been copied, the hand
-        not placed on ``touching``, the contact whose placement the human deferred)."""
-        cmd = self._last_cmd
+    def _command_period(self, command: Command, latency: float | None, touching: ActiveContact | None) -> int:
+        """Steps 1-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`); the
+        caller has checked the rest of the fast path's conditions (command mode, a joint strategy, the
+        program in COMMAND, no pending stop). Returns DONE or LIMIT when the period is complete; otherwise
+        :meth:`step` goes on from where the call stopped: _NOT_RUN (nothing done), MISSED (recorded, not
+        in time), FALLBACK / REFUSED / NEW_REQUEST (recorded and copied; the hand not placed on
+        ``touching``, the contact whose placement the human deferred)."""
         flags = int(command.flags)
         krl = command.krl
         src = self._src
@@ -479,13 +489,9 @@ class LwrEmulator:
                 src = self._src = (command.floats, krl.int, krl.real, cp.message_table(command).table)
             except ValueError:  # not the interface's arrays: the step-by-step path copies what it can
                 self._src = None
-                cmd.copy_from(command)
-                return False
+                return _NOT_RUN
         if flags != self.checker.latched or self.rng is not self.builder.bank_rng:
-            cmd.copy_from(command)
-            return False
-        cmd.send_seq, cmd.refl_seq, cmd.flags, cmd.krl.bool_bits = (command.send_seq, command.refl_seq, command.flags,
-                                                                   krl.bool_bits)  # fmt: skip
+            return _NOT_RUN
         arm = self.arm
         period_tab, contact = self.integrator.prepare()
         if self._whole_ns:
@@ -498,13 +504,21 @@ class LwrEmulator:
         touch = self._no_touching if touching is None else (True, *self.human.touching_args(touching))
         args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
                 prog.strategy, _PHASE_COMMAND_INT, int(prog.error), self.time, self._n_ticks, braked, arm.clamped,
-                contact, not braked, t_next, self.period, *touch)  # fmt: skip
+                contact, not braked, t_next, self.period, *touch, math.nan if latency is None else float(latency),
+                self.link.window)  # fmt: skip
         code, moved = cp.command_period_at(*args)
         if code == cp.NEED_NOISE:
             self.builder.refill(self.rng)
             code, moved = cp.command_period_at(*args)
-        if code == cp.REFUSED or code == cp.NEW_REQUEST:
-            return False
+        self.link.sync()
+        if code == cp.MISSED:
+            return code
+        cmd = self._last_cmd
+        cmd.send_seq, cmd.refl_seq, cmd.flags, cmd.krl.bool_bits = (command.send_seq, command.refl_seq, command.flags,
+                                                                   krl.bool_bits)  # fmt: skip
+        if code != cp.DONE and code != cp.LIMIT:
+            return code
+        self._refl = int(command.send_seq) & 0xFFFF
         if moved == PLACED_NEW_DIRECTION:
             self.human.touching_placed(touching, moved)
         self.controller.joint_targets_written(self._n_ticks)
@@ -520,7 +534,7 @@ class LwrEmulator:
             self._complete_measurement(True)
         else:
             self._interface_fields(self._msr)  # the KRL outputs were written by the compiled call
-        return True
+        return code
 
     def _fill_measurement(self, check_limits: bool = False) -> None:
         """MSR_k+1; with ``check_limits`` the limit monitor checks the true state first (in the same

@@ -38,9 +38,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
+import numpy as np
+
 from anycontact.hal.interface import FriQuality, FriStatistics
 
-_UNACCEPTABLE = FriQuality.UNACCEPTABLE
+#: the levels by their int value (what the compiled record writes)
+_QUALITY = tuple(sorted(FriQuality, key=int))
 
 
 @dataclass(frozen=True)
@@ -58,117 +62,177 @@ class QualityThresholds:
         return cls(**kw)
 
 
+#: the float state after the two rings (latency, |latency change|; ``window`` each): running sums,
+#: the previous in-time latency, the four statistics; then fsum's partials (:func:`exact_sum`)
+F_SUM, F_SUM_D, F_PREV, F_RATE, F_MISS, F_LAT, F_JIT = range(7)
+F_PARTIALS, N_PARTIALS = 7, 64
+#: the int state after the two rings (in time, has a latency change): packets recorded (saturates at
+#: the window), ring index, in-time answers and latency changes in the window, whether a previous
+#: in-time latency exists, packets since the last re-summation, misses in a row, the absolute miss
+#: counter, the quality level (int of FriQuality)
+I_N, I_I, I_N_OK, I_N_D, I_HAS_PREV, I_SINCE, I_CONSEC, I_MISSES, I_QUALITY = range(9)
+#: the bounds array: (miss rate, latency [s], jitter [s]) of PERFECT, OK, BAD, then the most misses in a row
+B_CONSEC = 9
+
+
+@nb.njit(cache=True)
+def exact_sum(x, n, p):
+    """The correctly rounded sum of ``x[:n]`` (finite values), ``p`` scratch for the partials: the same
+    algorithm and result as Python's ``math.fsum`` (Shewchuk's partials, half-even across partials)."""
+    m = 0
+    for k in range(n):
+        v = x[k]
+        j = 0
+        for q in range(m):
+            y = p[q]
+            if abs(v) < abs(y):
+                v, y = y, v
+            hi = v + y
+            lo = y - (hi - v)
+            if lo != 0.0:
+                p[j] = lo
+                j += 1
+            v = hi
+        m = j
+        if v != 0.0:
+            p[m] = v
+            m += 1
+    hi = 0.0
+    lo = 0.0
+    if m > 0:
+        m -= 1
+        hi = p[m]
+        while m > 0:
+            v = hi
+            m -= 1
+            y = p[m]
+            hi = v + y
+            lo = y - (hi - v)
+            if lo != 0.0:
+                break
+        if m > 0 and ((lo < 0.0 and p[m - 1] < 0.0) or (lo > 0.0 and p[m - 1] > 0.0)):
+            y = lo * 2.0
+            v = hi + y
+            if y == v - hi:
+                hi = v
+    return hi
+
+
+@nb.njit(cache=True)
+def record_packet(f, s, bounds, window, period, latency):
+    """One packet's answer into the state ``f`` (float64) / ``s`` (int64) of :class:`FriLinkStatistics`
+    (layouts F_* / I_* after the rings) with the level bounds ``bounds`` (B_*): ``latency`` [s], NaN when
+    none came. Returns whether it was in time (0 ≤ latency ≤ ``period``). The statistics and the level
+    of the module docstring, the window's running sums re-summed exactly every 10 windows."""
+    w = window
+    in_time = 0.0 <= latency <= period
+    lat_w, dlat_w = f[0:w], f[w : 2 * w]
+    ok, has_d = s[0:w], s[w : 2 * w]
+    fo, so = 2 * w, 2 * w
+    i, n = s[so + I_I], s[so + I_N]
+    n_ok, total, n_d, total_d = s[so + I_N_OK], f[fo + F_SUM], s[so + I_N_D], f[fo + F_SUM_D]
+    if n == w:  # the oldest packet leaves the window
+        if ok[i]:
+            n_ok -= 1
+            total -= lat_w[i]
+        if has_d[i]:
+            n_d -= 1
+            total_d -= dlat_w[i]
+    else:
+        n += 1
+    if in_time:
+        ok[i] = 1
+        lat_w[i] = latency
+        n_ok += 1
+        total += latency
+        if s[so + I_HAS_PREV]:
+            d = abs(latency - f[fo + F_PREV])
+            has_d[i] = 1
+            dlat_w[i] = d
+            n_d += 1
+            total_d += d
+        else:
+            has_d[i] = 0
+            dlat_w[i] = 0.0
+        f[fo + F_PREV] = latency
+        s[so + I_HAS_PREV] = 1
+        s[so + I_CONSEC] = 0
+    else:
+        ok[i] = 0
+        lat_w[i] = 0.0
+        has_d[i] = 0
+        dlat_w[i] = 0.0
+        s[so + I_CONSEC] += 1
+        s[so + I_MISSES] += 1
+    s[so + I_I] = i + 1 if i + 1 < w else 0
+    s[so + I_N] = n
+    s[so + I_SINCE] += 1
+    if s[so + I_SINCE] >= 10 * w:  # bound the running sums' rounding drift
+        s[so + I_SINCE] = 0
+        n_ok, n_d = 0, 0
+        for k in range(n):
+            n_ok += ok[k]
+            n_d += has_d[k]
+        partials = f[fo + F_PARTIALS : fo + F_PARTIALS + N_PARTIALS]
+        total = exact_sum(lat_w, n, partials)
+        total_d = exact_sum(dlat_w, n, partials)
+    s[so + I_N_OK], f[fo + F_SUM], s[so + I_N_D], f[fo + F_SUM_D] = n_ok, total, n_d, total_d
+    rate = n_ok / n
+    miss = 1.0 - rate
+    lat = total / n_ok if n_ok else 0.0
+    jit = total_d / n_d if n_d else 0.0
+    f[fo + F_RATE], f[fo + F_MISS], f[fo + F_LAT], f[fo + F_JIT] = rate, miss, lat, jit
+    level = 0  # UNACCEPTABLE
+    if not (s[so + I_CONSEC] > bounds[B_CONSEC] or rate == 0.0):
+        for k in range(3):  # PERFECT, OK, BAD
+            if miss <= bounds[3 * k] and lat <= bounds[3 * k + 1] and jit <= bounds[3 * k + 2]:
+                level = 3 - k
+                break
+    s[so + I_QUALITY] = level
+    return in_time
+
+
 class FriLinkStatistics:
-    """Ring buffer of the last ``window`` packets and the derived statistics and quality."""
+    """Ring buffer of the last ``window`` packets and the derived statistics and quality.
+
+    The state lives in two arrays (:attr:`state_f`, :attr:`state_i`) that the compiled
+    :func:`record_packet` updates, so that a compiled caller can record a packet itself
+    (:mod:`anycontact.hal.sim.command_period`) and then :meth:`sync` the Python-side view
+    (:attr:`stats`, :attr:`quality`, :attr:`consecutive_misses`)."""
 
     def __init__(self, period_s: float, thresholds: QualityThresholds | None = None, window: int = 100) -> None:
         self.period = float(period_s)
-        self.thresholds = thresholds or QualityThresholds()
-        self.window = int(window)
-        # ring buffers as plain lists: element access per packet is ~10x cheaper than numpy's
-        self._lat = [0.0] * self.window  # latency of each packet [s] (0 when missed)
-        self._ok = [False] * self.window
-        self._dlat = [0.0] * self.window  # |latency change| to the previous in-time answer [s]
-        self._has_d = [False] * self.window
+        self.thresholds = th = thresholds or QualityThresholds()
+        self.window = w = int(window)
+        self.state_f = np.zeros(2 * w + F_PARTIALS + N_PARTIALS)
+        self.state_i = np.zeros(2 * w + I_QUALITY + 1, dtype=np.int64)
+        T = self.period
+        self.bounds = np.array([x for miss, lat, jit in (th.perfect, th.ok, th.bad) for x in (miss, lat * T, jit * T)]
+                               + [float(th.max_consecutive_misses)])  # fmt: skip
         self.stats = FriStatistics()
         self.quality = FriQuality.UNACCEPTABLE
-        th, T = self.thresholds, self.period
-        # (level, miss rate, latency [s], jitter [s]) bounds, best level first
-        self._levels = tuple((level, miss, lat * T, jit * T) for level, (miss, lat, jit) in (
-            (FriQuality.PERFECT, th.perfect), (FriQuality.OK, th.ok), (FriQuality.BAD, th.bad)))
+        self.consecutive_misses = 0
         self.reset()
 
     def reset(self) -> None:
         """friOpen: forget everything (miss counter included)."""
-        w = self.window
-        self._lat[:] = [0.0] * w
-        self._ok[:] = [False] * w
-        self._dlat[:] = [0.0] * w
-        self._has_d[:] = [False] * w
-        self._n = 0  # packets recorded so far (saturates at window)
-        self._i = 0
-        self._n_ok = 0  # running sums over the window
-        self._sum = 0.0
-        self._n_d = 0
-        self._sum_d = 0.0
-        self._prev_lat: float | None = None
-        self._since_resum = 0
-        self.consecutive_misses = 0
-        self.stats.answer_rate = self.stats.latency = self.stats.jitter = 0.0
-        self.stats.miss_rate = 0.0
-        self.stats.miss_counter = 0
-        self.quality = FriQuality.UNACCEPTABLE
+        self.state_f[:] = 0.0
+        self.state_i[:] = 0
+        self.sync()
 
     def record(self, answer_latency_s: float | None) -> bool:
-        """Record the answer of one packet; returns True when it was in time (not a miss).
-
-        Written with local names and the statistics' update inline: it runs once a period right after
-        the real-time sleep, where every attribute lookup and call costs several times its warm cost
-        (the statistics of the module docstring and the first level whose bounds they meet)."""
-        in_time = answer_latency_s is not None and 0.0 <= answer_latency_s <= self.period
-        i = self._i
-        ok, lat_w, has_d, dlat_w = self._ok, self._lat, self._has_d, self._dlat
-        w = self.window
-        n = self._n
-        n_ok, total, n_d, total_d = self._n_ok, self._sum, self._n_d, self._sum_d
-        if n == w:  # the oldest packet leaves the window
-            if ok[i]:
-                n_ok -= 1
-                total -= lat_w[i]
-            if has_d[i]:
-                n_d -= 1
-                total_d -= dlat_w[i]
-        else:
-            n += 1
-        s = self.stats
-        if in_time:
-            lat = float(answer_latency_s)
-            ok[i] = True
-            lat_w[i] = lat
-            n_ok += 1
-            total += lat
-            prev = self._prev_lat
-            if prev is not None:
-                d = abs(lat - prev)
-                has_d[i] = True
-                dlat_w[i] = d
-                n_d += 1
-                total_d += d
-            else:
-                has_d[i] = False
-                dlat_w[i] = 0.0
-            self._prev_lat = lat
-            self.consecutive_misses = 0
-        else:
-            ok[i] = False
-            lat_w[i] = 0.0
-            has_d[i] = False
-            dlat_w[i] = 0.0
-            self.consecutive_misses += 1
-            s.miss_counter += 1
-        self._i = i + 1 if i + 1 < w else 0
-        self._n = n
-        self._since_resum += 1
-        if self._since_resum >= 10 * w:  # bound the running sums' rounding drift
-            self._since_resum = 0
-            n_ok = sum(ok[:n])
-            total = math.fsum(lat_w[:n])
-            n_d = sum(has_d[:n])
-            total_d = math.fsum(dlat_w[:n])
-        self._n_ok, self._sum, self._n_d, self._sum_d = n_ok, total, n_d, total_d
-        # the statistics and the quality level
-        rate = n_ok / n
-        s.answer_rate = rate
-        s.miss_rate = miss = 1.0 - rate
-        s.latency = latency = total / n_ok if n_ok else 0.0
-        s.jitter = jitter = total_d / n_d if n_d else 0.0
-        if self.consecutive_misses > self.thresholds.max_consecutive_misses or rate == 0.0:
-            self.quality = _UNACCEPTABLE
-        else:
-            for level, miss_max, lat_max, jit_max in self._levels:
-                if miss <= miss_max and latency <= lat_max and jitter <= jit_max:
-                    self.quality = level
-                    break
-            else:
-                self.quality = _UNACCEPTABLE
+        """Record the answer of one packet (its latency [s], None when none came); returns True when it
+        was in time (not a miss). One compiled call (:func:`record_packet`) and :meth:`sync`."""
+        lat = math.nan if answer_latency_s is None else float(answer_latency_s)
+        in_time = record_packet(self.state_f, self.state_i, self.bounds, self.window, self.period, lat)
+        self.sync()
         return in_time
+
+    def sync(self) -> None:
+        """:attr:`stats`, :attr:`quality` and :attr:`consecutive_misses` from the state arrays (after a
+        compiled caller recorded a packet)."""
+        o = 2 * self.window
+        s = self.stats
+        s.answer_rate, s.miss_rate, s.latency, s.jitter = self.state_f[o + F_RATE : o + F_JIT + 1].tolist()
+        self.consecutive_misses, s.miss_counter, q = self.state_i[o + I_CONSEC : o + I_QUALITY + 1].tolist()
+        self.quality = _QUALITY[q]
