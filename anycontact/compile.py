@@ -31,6 +31,7 @@ KERNEL_MODULES = (
     "hal/sim/cartesian.py",
     "hal/sim/command_check.py",
     "hal/sim/command_period.py",
+    "hal/sim/fri_timing.py",
     "hal/sim/krc_measurement.py",
     "hal/sim/period_kernel.py",
     "hal/sim/rigid_body.py",

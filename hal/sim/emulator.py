@@ -23,6 +23,13 @@ Per period, in this order:
    violation → brake stop;
 7. MSR_k+1 is assembled (:mod:`anycontact.hal.sim.krc_measurement`).
 
+With the compiled integrator, a period in command mode with a joint strategy (10, 30) runs steps 1-7
+in one compiled call (:mod:`anycontact.hal.sim.command_period`: same kernels, same order, bit-identical
+results) and returns to the step-by-step code above only where something must be decided (a missed
+answer, quality fall back, a refused command, a KRL request, a limit violation): every Python-level call
+costs several times its warm cost right after a real-time sleep. The virtual human's contacts are updated
+at the period's start (they read only the arm's state and the time).
+
 Stops (documented behaviour of the emulator, modelled on the real arm's STOP categories):
 * controlled stop (quality fall back, bad command, friStop): monitor mode, the arm holds its
   current position with the stiff joint position controller (drives stay on), ``cmdJntPos`` :=
