@@ -49,27 +49,34 @@ DONE, REFUSED, NEW_REQUEST, LIMIT, NEED_NOISE, MISSED, FALLBACK = 0, 1, 2, 3, 4,
 #: the emulator's arrays that never change, in the order of :func:`command_period_at`'s ``main`` table:
 #: the three kernels' own address tables, the emulator's last command (float block, KRL ints, reals),
 #: the identity frame (cmdCartPosFriOffset outside strategy 20), the noise bank's next row and the FRI
-#: statistics' state and level bounds (:class:`~anycontact.hal.sim.fri_timing.FriLinkStatistics`)
+#: statistics' state and level bounds (:class:`~anycontact.hal.sim.fri_timing.FriLinkStatistics`), the
+#: emulator's constants: ints (CI_*) and the period [s]
 MAIN_ARRAYS = ("check_table", "targets_table", "end_table", "cmd_floats", "cmd_krl_int", "cmd_krl_real", "identity",
-               "bank_row", "fri_state_f", "fri_state_i", "fri_bounds")  # fmt: skip
-MAIN_LAYOUT = "iiifjffifif"
+               "bank_row", "fri_state_f", "fri_state_i", "fri_bounds", "consts_i", "consts_f")  # fmt: skip
+MAIN_LAYOUT = "iiifjffififif"
+#: the int constants: torque-loop ticks per period, FRI statistics window, the program's phase in
+#: command mode (KrlPhase.COMMAND), the hand's and forearm's mocap indices
+CI_TICKS, CI_WINDOW, CI_PHASE, CI_HAND, CI_FOREARM = range(5)
+CI_SIZE = 5
 #: a command's or a measurement's arrays in a ``src`` / ``dst`` table: float block, KRL ints, KRL reals
 MESSAGE_LAYOUT = "fjf"
 
 
 @nb.njit(cache=True)
-def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_phase, act_error, t0,
-                      n_ticks, braked, clamped, contact, check_limits, t_next, period_s, place, vis, point, body,
-                      hand_i, forearm_i, latency, window):  # fmt: skip
+def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_error, t0, t_next,
+                      braked, clamped, contact, place, vis, point, body, latency):  # fmt: skip
     """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
     run_period_at's table for the active contacts; ``src``: the answer's arrays, ``dst``: the arrays of
     the measurement to write (:data:`MESSAGE_LAYOUT`). ``position``: strategy 10 (else 30); ``flags``: the
     command's cmdFlags (latched, checked equal by the caller); ``ack_counter``: the last KRL request the
-    program acted on, ``act_*`` its other outputs (strategy, phase, error); ``t0`` / ``t_next``: the KRC
-    times of the period's start and of MSR_k+1 [s]; ``period_s`` [s]; with ``place``, place_touching_at's
-    arguments ``vis`` ... ``forearm_i``; the answer's ``latency`` [s] (NaN: none) for the FRI statistics
-    of ``window`` packets. Returns (:data:`DONE` or the stage it stopped before: NEED_NOISE, MISSED,
-    FALLBACK, REFUSED, NEW_REQUEST, LIMIT; what the hand's placement returned, PLACED_NOTHING when none)."""
+    program acted on, ``act_*`` its strategy and error; ``t0`` / ``t_next``: the KRC times of the period's
+    start and of MSR_k+1 [s]; ``braked`` (then no limit check), ``clamped``, ``contact``: run_period's
+    switches; with ``place``, the hand placed by place_touching_at(``vis``, ``point``, ``body``, mocap
+    ids); the answer's ``latency`` [s] (NaN: none). Returns (:data:`DONE` or the stage it stopped before:
+    NEED_NOISE, MISSED, FALLBACK, REFUSED, NEW_REQUEST, LIMIT; what the hand's placement returned,
+    PLACED_NOTHING when none)."""
+    ci, period_s = at.i64_1d(main, 11), at.f64_1d(main, 12)[0]
+    n_ticks, window = ci[CI_TICKS], ci[CI_WINDOW]
     bank_row = at.i64_1d(main, 7)
     row = bank_row[0]
     if row >= NOISE_BANK_PERIODS:
@@ -97,15 +104,15 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
         return NEW_REQUEST, PLACED_NOTHING
     # 4. targets, 5. physics
     joint_command_targets_at(at.i64_2d(main, 1), flags, position, period_s)
-    moved = place_touching_at(vis, point, body, hand_i, forearm_i) if place else PLACED_NOTHING
+    moved = place_touching_at(vis, point, body, ci[CI_HAND], ci[CI_FOREARM]) if place else PLACED_NOTHING
     run_period_at(period, t0, n_ticks, LAW_JOINT, braked, clamped, contact)
     # 6. limits and MSR_k+1
-    if not period_end_at(at.i64_2d(main, 2), check_limits, row, t_next, at.f64_1d(main, 6), at.i32_1d(dst, 1),
+    if not period_end_at(at.i64_2d(main, 2), not braked, row, t_next, at.f64_1d(main, 6), at.i32_1d(dst, 1),
                          at.f64_1d(dst, 2), at.f64_1d(dst, 0)):  # fmt: skip
         return LIMIT, moved
     bank_row[0] = row + 1
     out = at.i32_1d(dst, 1)
-    out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, act_phase, act_error
+    out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, ci[CI_PHASE], act_error
     out[ACT_COUNTER] = ack_counter
     return DONE, moved
 

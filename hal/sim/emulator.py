@@ -179,7 +179,11 @@ class LwrEmulator:
         self._identity = IDENTITY_FRAME.copy()
         self._main_tab: AddressTable | None = None  # built by reset (the last command is new there)
         # the compiled call's hand-placement arguments when it places no hand: (place, table, point, body, ids)
-        self._no_touching = (False, np.zeros((8, 5), dtype=np.int64), np.zeros(3), 0, -1, -1)
+        self._no_touching = (False, np.zeros((8, 5), dtype=np.int64), np.zeros(3), 0)
+        # the compiled call's constants, in CI_* order (ticks, FRI window, COMMAND phase, hand, forearm)
+        self._period_consts_i = np.array([self._n_ticks, self.link.window, _PHASE_COMMAND_INT, *self.human.mocap_ids],
+                                         dtype=np.int64)  # fmt: skip
+        self._period_consts_f = np.array([self.period])
         self._last_cmd = Command()
         self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
@@ -231,7 +235,8 @@ class LwrEmulator:
         last, link = self._last_cmd, self.link
         self._main_tab = cp.main_table((self.checker.table, self.setpoints.table, self.builder.end_table, last.floats,
                                         last.krl.int, last.krl.real, self._identity, self.builder.bank_row,
-                                        link.state_f, link.state_i, link.bounds))
+                                        link.state_f, link.state_i, link.bounds, self._period_consts_i,
+                                        self._period_consts_f))
         self.link.reset()
         self.program.reset()
         self.counters = {"misses": 0, "late": 0, "bad_commands": 0, "quality_fallbacks": 0, "limit_stops": 0}
@@ -476,8 +481,7 @@ class LwrEmulator:
         saved = link.state_f.copy(), link.state_i.copy()
         last = cp.message_table(self._last_cmd).table
         cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0, 0,
-                             0, 0.0, self._n_ticks, False, False, False, False, 0.0, self.period, *self._no_touching,
-                             math.nan, self.link.window)  # fmt: skip
+                             0.0, 0.0, False, False, False, *self._no_touching, math.nan)  # fmt: skip
         link.state_f[:], link.state_i[:] = saved
         link.sync()
 
@@ -506,13 +510,14 @@ class LwrEmulator:
         else:
             t_next = round(self.time + self.period, 9)
         dst = self._msr_tab if self._spare is None else self._spare_tab
-        braked = arm.braked
         prog = self.program
-        touch = self._no_touching if touching is None else (True, *self.human.touching_args(touching))
+        if touching is None:
+            place, vis, point, body = self._no_touching
+        else:
+            place, vis, point, body = True, touching.visual_table, touching.point_world, touching.body
         args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
-                prog.strategy, _PHASE_COMMAND_INT, int(prog.error), self.time, self._n_ticks, braked, arm.clamped,
-                contact, not braked, t_next, self.period, *touch, math.nan if latency is None else float(latency),
-                self.link.window)  # fmt: skip
+                prog.strategy, int(prog.error), self.time, t_next, arm.braked, arm.clamped, contact, place, vis, point,
+                body, math.nan if latency is None else float(latency))  # fmt: skip
         code, moved = cp.command_period_at(*args)
         if code == cp.NEED_NOISE:
             self.builder.refill(self.rng)

@@ -710,7 +710,7 @@ class VirtualHuman:
         ``defer_touching``: when the hand stays on the contact it was placed on last period (the one
         compiled placement, :func:`place_touching_at`), leave that to the caller and return the contact:
         the caller places it before the period's physics, with :meth:`place_touching` or in its own
-        compiled call (:func:`touching_args`, then :meth:`touching_placed`). Otherwise None."""
+        compiled call (:attr:`mocap_ids`, then :meth:`touching_placed`). Otherwise None."""
         contacts = self.scenario.contacts
         while self._next < len(contacts) and contacts[self._next].t_start <= t + 1e-12:
             spec = contacts[self._next]
@@ -745,9 +745,11 @@ class VirtualHuman:
         self.touching_placed(a, place_touching_at(a.visual_table, a.point_world, a.body, self._hand_mocap,
                                                   self._forearm_mocap))  # fmt: skip
 
-    def touching_args(self, a: ActiveContact) -> tuple[np.ndarray, np.ndarray, int, int, int]:
-        """:func:`place_touching_at`'s arguments for a deferred contact ``a`` (for a compiled caller)."""
-        return a.visual_table, a.point_world, a.body, self._hand_mocap, self._forearm_mocap
+    @property
+    def mocap_ids(self) -> tuple[int, int]:
+        """The hand's and the forearm's mocap indices (-1: not in the model): with a deferred contact's
+        ``visual_table``, ``point_world`` and ``body``, :func:`place_touching_at`'s arguments."""
+        return self._hand_mocap, self._forearm_mocap
 
     def touching_placed(self, a: ActiveContact, moved: int) -> None:
         """After :func:`place_touching_at` placed the hand on ``a``: ``moved`` is what it returned."""
