@@ -534,7 +534,10 @@ class LwrEmulator:
         if moved == PLACED_NEW_DIRECTION:
             self.human.touching_placed(touching, moved)
         self.controller.joint_targets_written(self._n_ticks)
-        self._external_forces_done()
+        if touching is not None or self.human.active:  # _external_forces_done, inline
+            self._external_on = True
+        elif self._external_on:
+            self._external_forces_done()
         if self._whole_ns:  # the clock to MSR_k+1 (_advance_clock with the time computed above)
             self._time_ns += self._period_ns
         self.time = t_next

@@ -178,7 +178,8 @@ class CompiledIntegrator:
         any, for a caller that runs the period itself (:mod:`anycontact.hal.sim.command_period`)."""
         active = self.human.active
         nc = len(active)
-        if nc and not self._loaded_are(active):
+        loaded = self._loaded  # _loaded_are, inline
+        if nc and not (len(loaded) == nc and all(map(operator.is_, loaded, active))):
             if nc > MAX_CONTACTS:
                 raise ValueError(f"more than {MAX_CONTACTS} simultaneous human contacts")
             # the active contacts' point_world / force_world become views on hout's rows: the
