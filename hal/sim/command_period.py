@@ -38,7 +38,7 @@ from anycontact.common.array_table import AddressTable
 from anycontact.hal.interface import Command, Measurement
 from anycontact.hal.krl_channel import ACT_COUNTER, ACT_ERROR, ACT_PHASE, ACT_STRATEGY, REQ_COUNTER
 from anycontact.hal.sim.command_check import joint_command_in_range_at
-from anycontact.hal.sim.fri_timing import I_QUALITY, record_packet
+from anycontact.hal.sim.fri_timing import I_QUALITY, record_packet, statistics_view
 from anycontact.hal.sim.human import PLACED_NOTHING, place_touching_at
 from anycontact.hal.sim.krc_measurement import NOISE_BANK_PERIODS, period_end_at
 from anycontact.hal.sim.period_kernel import LAW_JOINT, run_period_at
@@ -74,17 +74,17 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
     switches; with ``place``, the hand placed by place_touching_at(``vis``, ``point``, ``body``, mocap
     ids); the answer's ``latency`` [s] (NaN: none). Returns (:data:`DONE` or the stage it stopped before:
     NEED_NOISE, MISSED, FALLBACK, REFUSED, NEW_REQUEST, LIMIT; what the hand's placement returned,
-    PLACED_NOTHING when none)."""
+    PLACED_NOTHING when none; the FRI statistics' :func:`~anycontact.hal.sim.fri_timing.statistics_view`)."""
     ci, period_s = at.i64_1d(main, 11), at.f64_1d(main, 12)[0]
     n_ticks, window = ci[CI_TICKS], ci[CI_WINDOW]
+    fri_f, fri_i = at.f64_1d(main, 8), at.i64_1d(main, 9)
     bank_row = at.i64_1d(main, 7)
     row = bank_row[0]
     if row >= NOISE_BANK_PERIODS:
-        return NEED_NOISE, PLACED_NOTHING
+        return NEED_NOISE, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     # 0. the FRI statistics
-    fri_f, fri_i = at.f64_1d(main, 8), at.i64_1d(main, 9)
     if not record_packet(fri_f, fri_i, at.f64_1d(main, 10), window, period_s, latency):
-        return MISSED, PLACED_NOTHING
+        return MISSED, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     # 1. the answer becomes the emulator's command
     cmd, s = at.f64_1d(main, 3), at.f64_1d(src, 0)
     for i in range(cmd.shape[0]):
@@ -97,11 +97,11 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
         cmd_real[i] = s_real[i]
     # 2. quality and the KRC's check, 3. the KRL program has nothing new to act on
     if fri_i[2 * window + I_QUALITY] == 0:  # UNACCEPTABLE
-        return FALLBACK, PLACED_NOTHING
+        return FALLBACK, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     if not joint_command_in_range_at(at.i64_2d(main, 0), position, flags):
-        return REFUSED, PLACED_NOTHING
+        return REFUSED, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     if cmd_int[REQ_COUNTER] != ack_counter:
-        return NEW_REQUEST, PLACED_NOTHING
+        return NEW_REQUEST, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     # 4. targets, 5. physics
     joint_command_targets_at(at.i64_2d(main, 1), flags, position, period_s)
     moved = place_touching_at(vis, point, body, ci[CI_HAND], ci[CI_FOREARM]) if place else PLACED_NOTHING
@@ -109,12 +109,12 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
     # 6. limits and MSR_k+1
     if not period_end_at(at.i64_2d(main, 2), not braked, row, t_next, at.f64_1d(main, 6), at.i32_1d(dst, 1),
                          at.f64_1d(dst, 2), at.f64_1d(dst, 0)):  # fmt: skip
-        return LIMIT, moved
+        return LIMIT, moved, statistics_view(fri_f, fri_i, window)
     bank_row[0] = row + 1
     out = at.i32_1d(dst, 1)
     out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, ci[CI_PHASE], act_error
     out[ACT_COUNTER] = ack_counter
-    return DONE, moved
+    return DONE, moved, statistics_view(fri_f, fri_i, window)
 
 
 def main_table(arrays: tuple[np.ndarray, ...]) -> AddressTable:

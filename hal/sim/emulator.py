@@ -518,11 +518,11 @@ class LwrEmulator:
         args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
                 prog.strategy, int(prog.error), self.time, t_next, arm.braked, arm.clamped, contact, place, vis, point,
                 body, math.nan if latency is None else float(latency))  # fmt: skip
-        code, moved = cp.command_period_at(*args)
+        code, moved, view = cp.command_period_at(*args)
         if code == cp.NEED_NOISE:
             self.builder.refill(self.rng)
-            code, moved = cp.command_period_at(*args)
-        self.link.sync()
+            code, moved, view = cp.command_period_at(*args)
+        self.link.adopt(view)
         if code == cp.MISSED:
             return code
         cmd = self._last_cmd

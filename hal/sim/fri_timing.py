@@ -192,13 +192,29 @@ def record_packet(f, s, bounds, window, period, latency):
     return in_time
 
 
+@nb.njit(cache=True)
+def statistics_view(f, s, window):
+    """(answer rate, miss rate, latency [s], jitter [s], misses in a row, miss counter, level) of the state
+    (what :meth:`FriLinkStatistics.adopt` takes: a compiled caller returns it, no array is read from Python)."""
+    o = 2 * window
+    return (f[o + F_RATE], f[o + F_MISS], f[o + F_LAT], f[o + F_JIT], s[o + I_CONSEC], s[o + I_MISSES],
+            s[o + I_QUALITY])  # fmt: skip
+
+
+@nb.njit(cache=True)
+def record_and_view(f, s, bounds, window, period, latency):
+    """:func:`record_packet`, then (in time, :func:`statistics_view`)."""
+    in_time = record_packet(f, s, bounds, window, period, latency)
+    return in_time, statistics_view(f, s, window)
+
+
 class FriLinkStatistics:
     """Ring buffer of the last ``window`` packets and the derived statistics and quality.
 
     The state lives in two arrays (:attr:`state_f`, :attr:`state_i`) that the compiled
     :func:`record_packet` updates, so that a compiled caller can record a packet itself
-    (:mod:`anycontact.hal.sim.command_period`) and then :meth:`sync` the Python-side view
-    (:attr:`stats`, :attr:`quality`, :attr:`consecutive_misses`)."""
+    (:mod:`anycontact.hal.sim.command_period`) and then :meth:`adopt` the Python-side view
+    (:attr:`stats`, :attr:`quality`, :attr:`consecutive_misses`) it returns."""
 
     def __init__(self, period_s: float, thresholds: QualityThresholds | None = None, window: int = 100) -> None:
         self.period = float(period_s)
@@ -222,17 +238,19 @@ class FriLinkStatistics:
 
     def record(self, answer_latency_s: float | None) -> bool:
         """Record the answer of one packet (its latency [s], None when none came); returns True when it
-        was in time (not a miss). One compiled call (:func:`record_packet`) and :meth:`sync`."""
+        was in time (not a miss). One compiled call (:func:`record_and_view`) and :meth:`adopt`."""
         lat = math.nan if answer_latency_s is None else float(answer_latency_s)
-        in_time = record_packet(self.state_f, self.state_i, self.bounds, self.window, self.period, lat)
-        self.sync()
+        in_time, view = record_and_view(self.state_f, self.state_i, self.bounds, self.window, self.period, lat)
+        self.adopt(view)
         return in_time
 
     def sync(self) -> None:
-        """:attr:`stats`, :attr:`quality` and :attr:`consecutive_misses` from the state arrays (after a
-        compiled caller recorded a packet)."""
-        o = 2 * self.window
+        """:attr:`stats`, :attr:`quality` and :attr:`consecutive_misses` from the state arrays."""
+        self.adopt(statistics_view(self.state_f, self.state_i, self.window))
+
+    def adopt(self, view: tuple) -> None:
+        """:attr:`stats`, :attr:`quality` and :attr:`consecutive_misses` from :func:`statistics_view`'s tuple
+        (a compiled caller that recorded a packet returns it)."""
         s = self.stats
-        s.answer_rate, s.miss_rate, s.latency, s.jitter = self.state_f[o + F_RATE : o + F_JIT + 1].tolist()
-        self.consecutive_misses, s.miss_counter, q = self.state_i[o + I_CONSEC : o + I_QUALITY + 1].tolist()
+        s.answer_rate, s.miss_rate, s.latency, s.jitter, self.consecutive_misses, s.miss_counter, q = view
         self.quality = _QUALITY[q]
