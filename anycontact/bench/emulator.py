@@ -44,7 +44,16 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   virtual hand's approach is one compiled call instead of numpy's surface geometry (approach periods
   503 -> 321 µs p50, withdrawal 354 -> 305 µs, host 0.21 s, load 12; 0.5 s of every push). Writing
   the answer straight into the emulator's command (one Command copy less) measured 2-4 µs, within
-  the noise, and was left out.
+  the noise, and was left out. A command-mode period in a joint strategy is one compiled call
+  (``hal/sim/command_period.py``: FRI statistics, command copy, check, KRL request test, targets,
+  hand placement, physics, measurement with the KRL outputs; Python only for decisions): on
+  alternate periods of one run against the step-by-step path (host 0.16-0.20 s, load 1.7-2.3)
+  188-231 against 224-277 µs p50, 315-335 against 368-393 µs p99; whole bench runs alternated with
+  main's (host 0.17 s, load 1.1-1.8) 161-217 against 188-222 µs p50, lock-step 5 ms 49 against 57-60
+  µs per period (RTF 92x against 77-79x), 1 ms 26 against 35 µs (33x against 25x). The FRI
+  statistics compiled on their own (``FriLinkStatistics.record``: one call and ``adopt``) cost ~7 µs
+  more after a sleep than the old Python code (31 against 24 µs), which the UDP KRC's
+  ``record_answer`` pays; inside the period's call only ``adopt`` is left (~5 µs).
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
