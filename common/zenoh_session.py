@@ -19,6 +19,11 @@ run SCHED_FIFO (``anycontact.launcher.supervisor.HUB_RT_PRIORITY``) as the contr
 Every session gets :data:`TX_QUEUE_BATCHES` (16 batches for REAL_TIME, DATA_HIGH and DATA_LOW
 instead of Zenoh's 2): a subscriber that stalls for a few ms is served late instead of losing DROP messages.
 
+Shared memory (:data:`SHARED_MEMORY`): between two processes of one host, every message above
+3 kB (in practice the depth frames) travels through a shared-memory segment and the link carries
+only a reference, instead of ~10 TCP fragments per 614 kB frame. Where it cannot (another host, a
+peer without it, a full pool) Zenoh sends the message over the link as usual.
+
 Quality of service per stream (decided here, looked up by the stream name of the key):
 
 - **control** (``state``, ``estimate``, ``command``): ``CongestionControl.DROP``, priority
@@ -139,7 +144,7 @@ class ZenohSettings:
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
         conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(self.gossip)))
-        for k, v in TX_QUEUE_BATCHES.items():
+        for k, v in {**TX_QUEUE_BATCHES, **SHARED_MEMORY}.items():
             conf.insert_json5(k, json.dumps(v))
         conf.insert_json5(MAX_MESSAGE_KEY, json.dumps(MAX_MESSAGE_BYTES))
         for k, v in self.extra.items():
@@ -160,6 +165,24 @@ TX_QUEUE_BATCHES: dict[str, int] = {
     # stall drop a whole frame; 16 batches hold one and a half. Lower priority than every control
     # queue, so the control streams are still served first.
     "transport/link/tx/queue/size/data_low": 16,
+}
+
+
+#: Zenoh's shared-memory transport, set in every session (``extra`` may override; ``false`` on
+#: either side of a link turns it off for that link). These are zenoh-python 1.10's defaults, written
+#: out so that the fabric does not change with a future default: the PyPI wheel is built with SHM,
+#: and with ``transport_optimization`` a ``put`` above ``message_size_threshold`` bytes is copied into
+#: the publisher's pool (``pool_size``, 16 MB: ~26 depth frames in flight) and the receivers map it;
+#: smaller messages (every control stream) take the link as before. A session creates its
+#: segments lazily, in /dev/shm, readable by its own user only (mode 0600), so SHM only joins
+#: processes of one user on one host; TLS links negotiate it like TCP ones. Measured on this project's
+#: 2-core host, a 614 kB frame at 30 Hz between two processes: the receiver's CPU (taking the payload
+#: as Python bytes included) 1.3 % of a core with SHM against 3.0 % without, the publisher's 1.5 %
+#: against 2.5 % (``anycontact bench recorder --no-shm`` measures the recorder both ways).
+SHARED_MEMORY: dict[str, Any] = {
+    "transport/shared_memory/enabled": True,
+    "transport/shared_memory/transport_optimization/enabled": True,
+    "transport/shared_memory/transport_optimization/message_size_threshold": 3072,
 }
 
 

@@ -102,3 +102,49 @@ def test_hub_peers_pubsub_liveliness_and_bad_payloads() -> None:
         while services_alive(hub, topics) and time.monotonic() < end:
             time.sleep(0.1)
         assert services_alive(hub, topics) == []
+
+
+def _depth_sized_puts(shm_at_publisher: bool, n: int = 12) -> tuple[int, int, int]:
+    """Publish ``n`` distinct 614 kB payloads from one project peer to another through the hub;
+    (received, intact, arrived in shared memory)."""
+    from anycontact.common.zenoh_session import SHARED_MEMORY
+
+    topics = Topics(f"shm-{uuid.uuid4().hex[:8]}")
+    hub_ep = resolve_router("tcp/127.0.0.1:0")
+    cam_settings = peer_settings(hub_ep)
+    if not shm_at_publisher:
+        cam_settings.extra = {"transport/shared_memory/enabled": False}
+    assert SHARED_MEMORY["transport/shared_memory/enabled"] is True
+    payloads = [bytes([i]) * 614_400 + bytes(range(120)) for i in range(n)]
+    with ZenohSession(router_settings(hub_ep), handle_signals=False), \
+            ZenohSession(cam_settings, handle_signals=False) as cam, \
+            ZenohSession(peer_settings(hub_ep), handle_signals=False) as rec:
+        sub = rec.session.declare_subscriber(topics.depth(), zenoh.handlers.FifoChannel(64))
+        pub = cam.publisher(topics.depth())
+        time.sleep(0.5)
+        for p in payloads:
+            pub.put(p)
+            time.sleep(0.02)
+        got = []
+        end = time.monotonic() + 5.0
+        while len(got) < n and time.monotonic() < end:
+            sample = sub.handler.try_recv()
+            if sample is None:
+                time.sleep(0.01)
+                continue
+            got.append((sample.payload.as_shm() is not None, sample.payload.to_bytes()))
+        sub.undeclare()
+    intact = sum(data == payloads[i] for i, (_, data) in enumerate(got))
+    return len(got), intact, sum(in_shm for in_shm, _ in got)
+
+
+def test_depth_frames_travel_in_shared_memory_and_fall_back_without_it() -> None:
+    """Between two peers of one host the fabric's sessions move a depth-sized message through
+    shared memory (the wheel has SHM and SHARED_MEMORY turns it on; the first message of a session
+    may still take the link while its pool is set up lazily); with SHM off on one side the same
+    frames arrive over the link, whole and in order."""
+    n_shm, intact_shm, in_shm = _depth_sized_puts(shm_at_publisher=True)
+    assert (n_shm, intact_shm) == (12, 12)
+    assert in_shm >= 10
+    n_tcp, intact_tcp, in_shm_tcp = _depth_sized_puts(shm_at_publisher=False)
+    assert (n_tcp, intact_tcp, in_shm_tcp) == (12, 12, 0)

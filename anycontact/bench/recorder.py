@@ -14,6 +14,7 @@
    10 ms; ``--floor-mode callback``: a Python callback per sample), what any Python recorder pays
    before doing anything (``--receive-pause 0``: the recorder wakes per sample, for A/B); it also
    counts the control messages it missed (the publishers' own drops, which no recorder can have).
+   ``--no-shm``: the load processes without Zenoh's shared memory (depth over TCP), for A/B.
    ``--qos fabric`` (default) uses the live per-stream QoS (control streams DROP: a gap may be the
    publisher's drop under CPU load); ``--qos block`` makes every loss the recorder's.
 3. ``--profile sim``: instead of the load processes, the real profile through the launcher
@@ -261,8 +262,14 @@ def _wait_listening(port: int, timeout: float = 20.0) -> None:
 # --------------------------------------------------------------------------- end to end
 
 def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = True, floor_mode: str = "drain",
-               receive_pause_s: float | None = None, depth_encoding: str = "raw") -> dict[str, object]:
+               receive_pause_s: float | None = None, depth_encoding: str = "raw",
+               shared_memory: bool = True) -> dict[str, object]:
+    """``shared_memory=False``: the load processes turn Zenoh's shared memory off, so the depth
+    frames reach the recorder and the floor over TCP (a link uses SHM only when both ends have it)."""
+    from anycontact.recording.loadgen import TX_QUEUE_EXTRA
+
     robot, port, floor_port = f"bench-{uuid.uuid4().hex[:6]}", free_tcp_port(), free_tcp_port()
+    load_extra = {**TX_QUEUE_EXTRA, **({} if shared_memory else {"transport/shared_memory/enabled": False})}
     env = dict(os.environ)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "bench.mcap"
@@ -285,7 +292,8 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
             cpu0 = _cpu_s(rec.pid)
             gens = [subprocess.Popen([sys.executable, "-m", "anycontact.recording.loadgen", "--robot", robot,
                                       "--connect", f"tcp/127.0.0.1:{port}", "--duration", str(seconds),
-                                      "--groups", g, "--qos", qos], cwd=child_cwd(), env=env, stdout=subprocess.PIPE,
+                                      "--groups", g, "--qos", qos, "--zenoh-extra", json.dumps(load_extra)],
+                                     cwd=child_cwd(), env=env, stdout=subprocess.PIPE,
                                      text=True) for g in ("robot", "control", "camera")]
             t0 = time.monotonic()
             results = [json.loads(g.communicate(timeout=seconds + 60)[0].strip().splitlines()[-1]) for g in gens]
@@ -313,7 +321,8 @@ def end_to_end(seconds: float, qos: str, compression: str, with_floor: bool = Tr
                     recorded.setdefault(short, set()).add(msg.sequence)
         return {
             "seconds": seconds, "qos": qos, "compression": compression, "depth_encoding": depth_encoding,
-            "sent": sum(sent.values()), "written": report["written"], "missing": report["missing"],
+            "shared_memory": shared_memory, "sent": sum(sent.values()), "written": report["written"],
+            "missing": report["missing"],
             "dropped_overflow": report["dropped_overflow"], "malformed": report["malformed"],
             "gaps_by_stream": {k.split("/", 2)[-1]: v["missing"] for k, v in report["streams"].items()},
             "recorder_cpu_s": cpu, "recorder_cpu_pct_of_core": 100.0 * cpu / wall,
@@ -501,6 +510,8 @@ def main(argv: list[str]) -> int:
                    help="the recorder's chunk compression (default: zstd)")
     p.add_argument("--depth-encoding", choices=("raw", "rank-delta8"), default="raw",
                    help="the recorder's depth encoding (default: raw 16UC1)")
+    p.add_argument("--no-shm", action="store_true",
+                   help="the load processes without Zenoh's shared memory: depth over TCP (A/B of SHARED_MEMORY)")
     p.add_argument("--profile", help="run this deploy profile (e.g. sim) instead of the load processes")
     p.add_argument("--no-floor", action="store_true", help="skip the bare-subscriber floor measurement")
     p.add_argument("--crash", type=int, metavar="N", help="kill -9 the recorder N times under load, restart it at once")
@@ -516,6 +527,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--connect", action="append", default=[], help=argparse.SUPPRESS)
     p.add_argument("--listen", action="append", default=[], help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.no_shm and (a.profile or a.crash):
+        p.error("--no-shm applies to the end-to-end run (the load processes), not to --profile or --crash")
     if a.floor_subscriber:
         return floor_subscriber(a.floor_subscriber, a.connect, a.listen, a.seconds, a.floor_out, a.floor_mode)
     figures: dict[str, object] = {"host_before": host_context(), "depth_frame": encoding_costs(a.depth_from)}
@@ -525,7 +538,7 @@ def main(argv: list[str]) -> int:
         figures["profile_run"] = profile_run(a.profile, a.seconds, not a.no_floor)
     else:
         figures["end_to_end"] = end_to_end(a.seconds, a.qos, a.compression, not a.no_floor, a.floor_mode,
-                                           a.receive_pause, a.depth_encoding)
+                                           a.receive_pause, a.depth_encoding, not a.no_shm)
     figures["host_after"] = host_context()
     print(json.dumps(figures, indent=1))
     write_report(a.out, figures)
