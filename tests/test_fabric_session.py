@@ -104,9 +104,10 @@ def test_hub_peers_pubsub_liveliness_and_bad_payloads() -> None:
         assert services_alive(hub, topics) == []
 
 
-def _depth_sized_puts(shm_at_publisher: bool, n: int = 12) -> tuple[int, int, int]:
-    """Publish ``n`` distinct 614 kB payloads from one project peer to another through the hub;
-    (received, intact, arrived in shared memory)."""
+def _depth_sized_puts(shm_at_publisher: bool) -> tuple[int, int, int]:
+    """12 depth-sized frames from one project peer to another through the hub (shm_frames.py)."""
+    from shm_frames import send_frames
+
     from anycontact.common.zenoh_session import SHARED_MEMORY
 
     topics = Topics(f"shm-{uuid.uuid4().hex[:8]}")
@@ -115,27 +116,10 @@ def _depth_sized_puts(shm_at_publisher: bool, n: int = 12) -> tuple[int, int, in
     if not shm_at_publisher:
         cam_settings.extra = {"transport/shared_memory/enabled": False}
     assert SHARED_MEMORY["transport/shared_memory/enabled"] is True
-    payloads = [bytes([i]) * 614_400 + bytes(range(120)) for i in range(n)]
     with ZenohSession(router_settings(hub_ep), handle_signals=False), \
             ZenohSession(cam_settings, handle_signals=False) as cam, \
             ZenohSession(peer_settings(hub_ep), handle_signals=False) as rec:
-        sub = rec.session.declare_subscriber(topics.depth(), zenoh.handlers.FifoChannel(64))
-        pub = cam.publisher(topics.depth())
-        time.sleep(0.5)
-        for p in payloads:
-            pub.put(p)
-            time.sleep(0.02)
-        got = []
-        end = time.monotonic() + 5.0
-        while len(got) < n and time.monotonic() < end:
-            sample = sub.handler.try_recv()
-            if sample is None:
-                time.sleep(0.01)
-                continue
-            got.append((sample.payload.as_shm() is not None, sample.payload.to_bytes()))
-        sub.undeclare()
-    intact = sum(data == payloads[i] for i, (_, data) in enumerate(got))
-    return len(got), intact, sum(in_shm for in_shm, _ in got)
+        return send_frames(cam, rec, topics.depth())
 
 
 def test_depth_frames_travel_in_shared_memory_and_fall_back_without_it() -> None:

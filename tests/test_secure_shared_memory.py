@@ -9,12 +9,11 @@ JSON5 file, the fabric's fields on top), certificates from the project's own CA 
 from __future__ import annotations
 
 import json
-import time
 import uuid
 from pathlib import Path
 
 import pytest
-import zenoh
+from shm_frames import send_frames
 
 from anycontact.common.zenoh_session import ZenohSession, ZenohSettings
 from anycontact.launcher.supervisor import free_tcp_port
@@ -22,8 +21,6 @@ from anycontact.security import zenoh_config as zc
 from anycontact.security.lab import make_certs
 
 pytestmark = pytest.mark.integration
-
-FRAME_BYTES = 614_520  # a 640x480 DepthFrame on the wire
 
 
 @pytest.fixture(scope="module")
@@ -49,31 +46,13 @@ def _settings(files: dict[str, Path], name: str, endpoint: str, shm: bool = True
                          extra={} if shm else {"transport/shared_memory/enabled": False})
 
 
-def _send_frames(secure_files: dict, camera_shm: bool, n: int = 12) -> tuple[int, int, int]:
-    """(received, intact, arrived in shared memory) of ``n`` distinct frames camera -> recorder."""
+def _send_frames(secure_files: dict, camera_shm: bool) -> tuple[int, int, int]:
+    """(received, intact, arrived in shared memory) of 12 frames camera -> recorder (shm_frames.py)."""
     files, ep, robot = secure_files["files"], secure_files["endpoint"], secure_files["robot"]
-    key = f"anycontact/{robot}/camera/depth"
-    frames = [bytes([i]) * FRAME_BYTES for i in range(n)]
-    got: list[tuple[bool, bytes]] = []
     with ZenohSession(_settings(files, "router", ep), handle_signals=False), \
             ZenohSession(_settings(files, "camera", ep, camera_shm), handle_signals=False) as cam, \
             ZenohSession(_settings(files, "recorder", ep), handle_signals=False) as rec:
-        sub = rec.session.declare_subscriber(f"anycontact/{robot}/**", zenoh.handlers.FifoChannel(64))
-        pub = cam.publisher(key)
-        time.sleep(1.0)
-        for f in frames:
-            pub.put(f)
-            time.sleep(0.02)
-        end = time.monotonic() + 5.0
-        while len(got) < n and time.monotonic() < end:
-            sample = sub.handler.try_recv()
-            if sample is None:
-                time.sleep(0.01)
-                continue
-            got.append((sample.payload.as_shm() is not None, sample.payload.to_bytes()))
-        sub.undeclare()
-    intact = sum(data == frames[i] for i, (_, data) in enumerate(got))
-    return len(got), intact, sum(in_shm for in_shm, _ in got)
+        return send_frames(cam, rec, f"anycontact/{robot}/camera/depth", settle_s=1.0)
 
 
 def test_depth_frames_through_the_secure_router_in_shared_memory(secure_files: dict) -> None:
