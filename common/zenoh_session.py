@@ -144,8 +144,11 @@ class ZenohSettings:
         conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
         conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(self.gossip)))
-        for k, v in {**TX_QUEUE_BATCHES, **SHARED_MEMORY}.items():
+        for k, v in TX_QUEUE_BATCHES.items():
             conf.insert_json5(k, json.dumps(v))
+        if path is None:  # a config file keeps its own shared-memory settings (see SHARED_MEMORY)
+            for k, v in SHARED_MEMORY.items():
+                conf.insert_json5(k, json.dumps(v))
         conf.insert_json5(MAX_MESSAGE_KEY, json.dumps(MAX_MESSAGE_BYTES))
         for k, v in self.extra.items():
             conf.insert_json5(k, json.dumps(v))
@@ -168,8 +171,10 @@ TX_QUEUE_BATCHES: dict[str, int] = {
 }
 
 
-#: Zenoh's shared-memory transport, set in every session (``extra`` may override; ``false`` on
-#: either side of a link turns it off for that link). These are zenoh-python 1.10's defaults, written
+#: Zenoh's shared-memory transport, set in every session built without a ``config_file`` (``extra``
+#: may override; ``false`` on either side of a link turns it off for that link); a config file (TLS,
+#: several hosts) keeps its own settings, Zenoh's defaults unless it names them (SHM on:
+#: ``tests/test_secure_shared_memory.py``). These are zenoh-python 1.10's defaults, written
 #: out so that the fabric does not change with a future default: the PyPI wheel is built with SHM,
 #: and with ``transport_optimization`` a ``put`` above ``message_size_threshold`` bytes is copied into
 #: the publisher's pool (``pool_size``, 16 MB: ~26 depth frames in flight) and the receivers map it;

@@ -64,6 +64,13 @@ def test_config_file_per_identity_and_tx_queues(tmp_path) -> None:
         assert json.loads(conf.get_json(k)) == v
     with pytest.raises(ValueError, match="service"):
         prof.zenoh.zenoh_config()  # an unsubstituted placeholder is refused, not opened as a file name
+    from anycontact.common.zenoh_session import SHARED_MEMORY
+
+    shm_key = "transport/shared_memory/enabled"
+    assert json.loads(ZenohSettings().zenoh_config().get_json(shm_key)) is SHARED_MEMORY[shm_key] is True
+    (tmp_path / "no-shm.json5").write_text('{transport: {shared_memory: {enabled: false}}}')
+    assert json.loads(ZenohSettings(config_file=str(tmp_path / "no-shm.json5")).zenoh_config().get_json(shm_key)) \
+        is False  # a config file's own shared-memory choice is kept
     hub = router_settings(["tcp/127.0.0.1:2"], str(tmp_path / "{service}.json5"))
     assert hub.config_file == str(tmp_path / "router.json5") and hub.mode == "router"
     assert json.loads(hub.zenoh_config().get_json("listen/endpoints")) == ["tcp/127.0.0.1:2"]
