@@ -17,6 +17,7 @@ import pinocchio as pin
 import pytest
 
 from anycontact.common.estimation import kernels as kern
+from anycontact.common.estimation.contact_force import ForceConfig
 from anycontact.common.estimation.detection import ContactDetector, DetectionConfig, MassErrorRegressor
 from anycontact.common.estimation.estimator import ContactEstimator, ContactPoint, EstimatorConfig
 from anycontact.common.estimation.velocity import QuadraticVelocity
@@ -132,19 +133,21 @@ def test_filtered_jacobian_is_the_residual_filter_of_the_point_jacobian(params: 
 def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> None:
     """Directions with σ < σ_ref are low-passed (noise down), σ ≥ σ_ref untouched, the mean kept;
     a step larger than the gate passes within one cycle; outside the observable span nothing is
-    kept. The noise is white noise through the residual's filter (K_I = 50 1/s), c_r/σ_i per direction."""
+    output (and, without the hidden directions, nothing kept). The noise is white noise through
+    the residual's filter (K_I = 50 1/s), c_r/σ_i per direction."""
     rng = np.random.default_rng(5)
     basis, sigma = np.eye(3), np.array([0.4, 0.12, 0.05])
     noise, F = 0.02, np.array([3.0, -2.0, 4.0])
     a = math.exp(-50.0 * T)
-    state, raw, r = np.zeros(3), np.zeros(3), np.zeros(3)
+    state, res, raw, r = np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3)
     out, raws = [], []
     for k in range(6000):
         r = a * r + (1.0 - a) * rng.normal(size=3) * math.sqrt((1.0 + a) / (1.0 - a))  # unit std
-        raw[:] = F + r * noise / sigma
-        kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state)
-        out.append(state.copy())
+        raw[:] = F + r * noise / sigma  # the basis is the identity: coefficients = world components
+        kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state, res)
+        out.append(res.copy())
         raws.append(raw.copy())
+    np.testing.assert_array_equal(res, state)  # every direction observable: the output is the state
     out, raws = np.array(out[200:]), np.array(raws[200:])
     ratio = out.std(axis=0) / raws.std(axis=0)
     assert abs(ratio[0] - 1.0) < 1e-9  # σ ≥ σ_ref: as it came
@@ -152,19 +155,57 @@ def test_smoothing_quiets_weak_directions_and_lets_a_real_change_through() -> No
     assert ratio[1] < 0.8 and ratio[2] < 0.63, ratio
     np.testing.assert_allclose(out.mean(axis=0), F, atol=0.05)
     # without the gate the same filter quiets more (the price of passing real changes at once)
-    state2 = np.zeros(3)
+    state2, res2 = np.zeros(3), np.zeros(3)
     quiet = []
     for k, x in enumerate(raws):
-        kern.smooth_force(x, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 0.0, k == 0, state2)
-        quiet.append(state2.copy())
+        kern.smooth_force(x, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 0.0, k == 0, state2, res2)
+        quiet.append(res2.copy())
     assert np.std(np.array(quiet)[200:, 2]) < out[:, 2].std() < 1.75 * np.std(np.array(quiet)[200:, 2])
     # a 20 N step along the weakest direction: through at once (gate 3 x 0.4 N)
     raw[:] = F + np.array([0.0, 0.0, 20.0])
-    kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, False, state)
-    assert abs(state[2] - raw[2]) < 1.0
-    # rank 2: the third direction is dropped
-    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, state)
-    assert state[2] == 0.0
+    kern.smooth_force(raw, basis, sigma, 3, T, 0.02, 0.2, 0.15, noise, 3.0, False, state, res)
+    assert abs(res[2] - raw[2]) < 1.0
+    # rank 2: the third direction is not output; without hidden directions it is not kept either
+    hidden = state.copy()
+    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, state, res)
+    assert res[2] == 0.0 and state[2] == 0.0
+    # with them (σ_3 = 5 cm above a 2 cm floor) the state goes on smoothing it, the output still has none
+    kern.smooth_force(raw, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, False, hidden, res, 0.02)
+    assert res[2] == 0.0 and abs(hidden[2] - raw[2]) < 1.0
+    np.testing.assert_allclose(res[:2], hidden[:2], rtol=0, atol=1e-12)
+
+
+def test_hidden_directions_keep_a_constant_force_when_the_observable_span_turns() -> None:
+    """Rank 2 while the arm turns the span (v_2, v_3 rotating about v_1 at 0.5 rad/s, σ = 40 / 10 /
+    3 cm) under a constant world force with 18 N along the unobservable direction: the observable
+    part V₂V₂ᵀF changes by 9 N/s although nothing pushes differently. Smoothing only the observable
+    span, that change is lagged by v_2's time constant (0.06 s; mean error 0.28 N here, noise
+    included); with the hidden direction smoothed too (its raw estimate is the per-direction
+    coefficient, noisy as c_r/σ_3), the part that turns in arrives with the estimate the state
+    already had (0.11 N). Noise: white through the residual's filter."""
+    rng = np.random.default_rng(8)
+    sigma, noise = np.array([0.4, 0.1, 0.03]), 0.02
+    a = math.exp(-50.0 * T)
+    F0 = np.array([1.0, -2.0, 18.0])  # in the starting basis
+    errs = {}
+    for floor in (0.0, 0.02):
+        state, res, e = np.zeros(3), np.zeros(3), np.zeros(3)
+        err = []
+        for k in range(400):
+            th = 0.5 * k * T
+            c, s = math.cos(th), math.sin(th)
+            basis = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])  # columns v_1, v_2, v_3
+            e = a * e + (1.0 - a) * rng.normal(size=3) * math.sqrt((1.0 + a) / (1.0 - a))
+            coef = basis.T @ F0 + e * noise / sigma
+            kern.smooth_force(coef, basis, sigma, 2, T, 0.02, 0.2, 0.15, noise, 3.0, k == 0, state, res, floor)
+            V = basis[:, :2]
+            assert abs(basis[:, 2] @ res) < 1e-12  # nothing along the unobservable direction
+            err.append(np.linalg.norm(res - V @ (V.T @ F0)))
+        errs[floor] = np.mean(err[100:])
+    print(f"\nmean |error| of the observable part: observable span only {errs[0.0]:.3f} N, "
+          f"hidden too {errs[0.02]:.3f} N")
+    assert errs[0.0] > 0.2
+    assert errs[0.02] < 0.5 * errs[0.0]
 
 
 def test_onset_bound_follows_the_model_error_since_the_baseline(params: RobotParams) -> None:
@@ -237,6 +278,30 @@ def test_3_newton_steps_on_links_4_to_7_are_detected_within_60_ms(params: RobotP
 
 
 @pytest.mark.slow
+def test_3_newton_steps_spread_over_several_joints_in_motion_are_detected_within_60_ms(params: RobotParams) -> None:
+    """The generator's draws (seeds 6, 8, 9; 0.6 rad/s, link masses ±5 % off) whose 3 N steps on
+    links 4-5 load two or three joints with 1.2-1.7x their onset threshold each, while the motion
+    raises θ_onset on A2: the per-joint onset test (``onset_excess_norm`` off) needs more than 60 ms
+    for at least one of them (65-75 ms measured), the pooled excess over the model-error bound
+    catches every detectable step within 60 ms, and nothing is detected between the steps."""
+    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
+    per_joint = EstimatorConfig(detection=DetectionConfig(onset_excess_norm=False))
+    worst = {"pooled": 0.0, "per_joint": 0.0}
+    for pose, seed in (("table", 6), ("wrist_singular", 8), ("home", 9)):
+        rec = em.step_case(params, pose, 0.6, seed, mass_error=0.05)
+        for name, cfg in (("pooled", None), ("per_joint", per_joint)):
+            tr = em.replay(rec, params, cfg)
+            assert em.detected_outside_contacts(rec, tr) == 0, (name, rec.name)
+            for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
+                if em.detectable(rec, c, onset_base):
+                    worst[name] = max(worst[name], d)
+    print(f"\nlongest delay of a detectable step: pooled {1000 * worst['pooled']:.0f} ms, "
+          f"per joint {1000 * worst['per_joint']:.0f} ms")
+    assert worst["pooled"] <= 0.060
+    assert worst["per_joint"] > 0.060
+
+
+@pytest.mark.slow
 def test_pushes_while_the_arm_moves_at_0_3_and_0_6_rad_s(params: RobotParams) -> None:
     """8-25 N pushes on links 4-7 at random points and directions while every joint moves (0.3 and
     0.6 rad/s peak, from the three poses): per-sample |F̂ - F| on the observable directions, from
@@ -254,6 +319,31 @@ def test_pushes_while_the_arm_moves_at_0_3_and_0_6_rad_s(params: RobotParams) ->
         assert e["valid"] == 1.0, e
         assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
     assert sum(e["rank"] == 3 and e["sigma_min"] < 0.2 for e in rows) >= 2  # weakly conditioned ones among them
+
+
+@pytest.mark.slow
+def test_pushes_at_rank_below_3_while_the_observable_span_turns(params: RobotParams) -> None:
+    """Moving pushes at rank 2 (two on link 4 near the elbow axis, two on link 6) at 0.6 rad/s from
+    the home pose (generated, two seeds): the observable span turns with the arm and a
+    large part of the force lies along the unobservable direction (19 N of a 20 N push), so V Vᵀ F
+    changes although the push is constant. With the smoothing carrying the directions beyond the
+    rank every push meets the target; with its state cut to the observable span (as before) the
+    turned-in part lagged through the smoothing (0.19-0.27 N mean, p95 up to 0.48 N)."""
+    cut = EstimatorConfig(force=ForceConfig(smoothing_hidden_sigma=0.0))
+    now, before = [], []
+    for seed in (8, 10):
+        rec = em.push_case(params, "home", 0.6, seed)
+        now += em.push_errors(rec, em.replay(rec, params), settle_s=0.2)
+        before += em.push_errors(rec, em.replay(rec, params, cut), settle_s=0.2)
+    low = [k for k, e in enumerate(now) if e["rank"] < 3]
+    for k in low:
+        e, b = now[k], before[k]
+        print(f"\nlink {e['link']} |F| {e['force']:.1f} N rank {e['rank']} σ_min {e['sigma_min']:.3f} m: "
+              f"mean {b['mean']:.3f} -> {e['mean']:.3f}, p95 {b['p95']:.3f} -> {e['p95']:.3f} N")
+        assert e["valid"] == 1.0, e
+        assert e["p95"] <= 0.3 and e["mean"] <= 0.15, e
+    assert len(low) >= 3
+    assert max(before[k]["mean"] for k in low) > max(now[k]["mean"] for k in low) + 0.1
 
 
 @pytest.mark.slow
@@ -343,12 +433,14 @@ def test_rank_hysteresis_keeps_a_direction_near_the_threshold() -> None:
     U, _ = np.linalg.qr(rng.normal(size=(7, 3)))
     V, _ = np.linalg.qr(rng.normal(size=(3, 3)))
     r = rng.normal(size=7)
-    out = [np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(7), np.zeros(2)]
+    out = [np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(7), np.zeros(2), np.zeros(3)]
     for s3, keep, rank in ((0.5 * (lo + hi), 3, 3), (0.5 * (lo + hi), 2, 2), (0.98 * lo, 3, 2), (1.02 * hi, 2, 3)):
         J = (U @ np.diag([0.5, 0.3, s3]) @ V.T).T  # 3 x 7 with singular values 0.5, 0.3, s3
         got = kern.single_contact_force(J, r, lo, False, cfg.damping, *out, hi, keep)
         assert got == rank, (s3, keep, got)
         np.testing.assert_allclose(out[2], [0.5, 0.3, s3], rtol=1e-9)
+        # every direction's own estimate, also the unobservable one's: the full least squares in the basis
+        np.testing.assert_allclose(out[5], out[1].T @ np.linalg.solve(J @ J.T, J @ r), rtol=1e-9, atol=1e-9)
         # F̂ has no component along an unobservable direction
         assert abs(out[1][:, 2] @ out[0]) < 1e-9 or rank == 3
 

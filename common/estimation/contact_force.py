@@ -55,8 +55,17 @@ on top of eq. (7), both for the single-contact case that the controller acts on:
   direction's noise c_r/σ_i (``smoothing_noise`` = c_r) passes at once, so a push still arrives
   with the residual's own rise time; the gate opens as (step / (gate · noise))¹⁶, i.e. it stays
   shut for noise excursions (an exponent of 4 opened it by 20 % at 2× the noise, and the smoothed
-  noise of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). In the world
-  frame this tracks a constant force exactly while the basis turns. Defaults σ_ref = 0.2 m,
+  noise of an 8 cm direction in motion was 0.10-0.15 N instead of 0.07-0.09 N). Its state is
+  the whole force in the world frame, so at rank 3 it tracks a constant force exactly while the
+  basis turns. At rank < 3 the observable span itself turns while the arm moves, and the part of
+  the force along the unobservable direction turns into it: the observable part V Vᵀ F of a
+  constant F changes although nothing pushes differently. So the directions beyond the rank
+  whose σ exceeds ``smoothing_hidden_sigma`` (2 cm) are smoothed in the state too (the same rule;
+  their raw estimate is each direction's own least-squares coefficient) and never output; those
+  below it keep what the state held. Without them (``smoothing_hidden_sigma`` = 0, the state cut
+  to the observable span every cycle) the turned-in part entered from zero through the
+  smoothing: a 20 N link-4 push at rank 2 with 19 N along the unobservable direction lagged
+  0.2 N on average, up to 0.5 N, along a 10-13 cm direction (docs/estimator.md). Defaults σ_ref = 0.2 m,
   τ_max = 0.15 s, gate 3: stronger settings quiet more but slow the force loop of the
   experiments on weak directions (force-compatible's regulation on link 5 failed its 0.5 N check
   at σ_ref = 0.25 m, τ_max = 0.2 s).
@@ -96,6 +105,10 @@ class ForceConfig(ConfigStruct, frozen=True):
     smoothing_noise: float = 0.02
     #: steps larger than ``smoothing_gate`` x that noise pass unsmoothed (0 = never)
     smoothing_gate: float = 3.0
+    #: [m] directions beyond the rank with σ above this are smoothed too and carried in the
+    #: smoothing's state (never output), so a constant force does not lag when the observable span
+    #: turns with the arm; 0 = off (the state keeps only the observable span, as before)
+    smoothing_hidden_sigma: float = 0.02
 
     def __post_init__(self) -> None:
         if self.method not in FORCE_METHODS:
@@ -104,8 +117,10 @@ class ForceConfig(ConfigStruct, frozen=True):
             raise ValueError("sigma_min and damping must be > 0")
         if not 0.0 <= self.sigma_hysteresis <= 1.0:
             raise ValueError("sigma_hysteresis must be in [0, 1]")
-        if min(self.smoothing_sigma, self.smoothing_max_s, self.smoothing_noise, self.smoothing_gate) < 0.0:
-            raise ValueError("smoothing_sigma, smoothing_max_s, smoothing_noise and smoothing_gate must be >= 0")
+        if min(self.smoothing_sigma, self.smoothing_max_s, self.smoothing_noise, self.smoothing_gate,
+               self.smoothing_hidden_sigma) < 0.0:
+            raise ValueError("smoothing_sigma, smoothing_max_s, smoothing_noise, smoothing_gate and "
+                             "smoothing_hidden_sigma must be >= 0")
 
 
 @dataclass
