@@ -64,6 +64,13 @@ def test_config_file_per_identity_and_tx_queues(tmp_path) -> None:
         assert json.loads(conf.get_json(k)) == v
     with pytest.raises(ValueError, match="service"):
         prof.zenoh.zenoh_config()  # an unsubstituted placeholder is refused, not opened as a file name
+    from anycontact.common.zenoh_session import SHARED_MEMORY
+
+    shm_key = "transport/shared_memory/enabled"
+    assert json.loads(ZenohSettings().zenoh_config().get_json(shm_key)) is SHARED_MEMORY[shm_key] is True
+    (tmp_path / "no-shm.json5").write_text('{transport: {shared_memory: {enabled: false}}}')
+    assert json.loads(ZenohSettings(config_file=str(tmp_path / "no-shm.json5")).zenoh_config().get_json(shm_key)) \
+        is False  # a config file's own shared-memory choice is kept
     hub = router_settings(["tcp/127.0.0.1:2"], str(tmp_path / "{service}.json5"))
     assert hub.config_file == str(tmp_path / "router.json5") and hub.mode == "router"
     assert json.loads(hub.zenoh_config().get_json("listen/endpoints")) == ["tcp/127.0.0.1:2"]
@@ -102,3 +109,33 @@ def test_hub_peers_pubsub_liveliness_and_bad_payloads() -> None:
         while services_alive(hub, topics) and time.monotonic() < end:
             time.sleep(0.1)
         assert services_alive(hub, topics) == []
+
+
+def _depth_sized_puts(shm_at_publisher: bool) -> tuple[int, int, int]:
+    """12 depth-sized frames from one project peer to another through the hub (shm_frames.py)."""
+    from shm_frames import send_frames
+
+    from anycontact.common.zenoh_session import SHARED_MEMORY
+
+    topics = Topics(f"shm-{uuid.uuid4().hex[:8]}")
+    hub_ep = resolve_router("tcp/127.0.0.1:0")
+    cam_settings = peer_settings(hub_ep)
+    if not shm_at_publisher:
+        cam_settings.extra = {"transport/shared_memory/enabled": False}
+    assert SHARED_MEMORY["transport/shared_memory/enabled"] is True
+    with ZenohSession(router_settings(hub_ep), handle_signals=False), \
+            ZenohSession(cam_settings, handle_signals=False) as cam, \
+            ZenohSession(peer_settings(hub_ep), handle_signals=False) as rec:
+        return send_frames(cam, rec, topics.depth())
+
+
+def test_depth_frames_travel_in_shared_memory_and_fall_back_without_it() -> None:
+    """Between two peers of one host the fabric's sessions move a depth-sized message through
+    shared memory (the wheel has SHM and SHARED_MEMORY turns it on; the first message of a session
+    may still take the link while its pool is set up lazily); with SHM off on one side the same
+    frames arrive over the link, whole and in order."""
+    n_shm, intact_shm, in_shm = _depth_sized_puts(shm_at_publisher=True)
+    assert (n_shm, intact_shm) == (12, 12)
+    assert in_shm >= 10
+    n_tcp, intact_tcp, in_shm_tcp = _depth_sized_puts(shm_at_publisher=False)
+    assert (n_tcp, intact_tcp, in_shm_tcp) == (12, 12, 0)

@@ -23,6 +23,13 @@ Per period, in this order:
    violation → brake stop;
 7. MSR_k+1 is assembled (:mod:`anycontact.hal.sim.krc_measurement`).
 
+With the compiled integrator, a period in command mode with a joint strategy (10, 30) runs steps 1-7
+in one compiled call (:mod:`anycontact.hal.sim.command_period`: same kernels, same order, bit-identical
+results) and returns to the step-by-step code above only where something must be decided (a missed
+answer, quality fall back, a refused command, a KRL request, a limit violation): every Python-level call
+costs several times its warm cost right after a real-time sleep. The virtual human's contacts are updated
+at the period's start (they read only the arm's state and the time).
+
 Stops (documented behaviour of the emulator, modelled on the real arm's STOP categories):
 * controlled stop (quality fall back, bad command, friStop): monitor mode, the arm holds its
   current position with the stiff joint position controller (drives stay on), ``cmdJntPos`` :=
@@ -44,12 +51,15 @@ only in monitor mode through the KRL program; the measurement's fields are docum
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
 
+from anycontact.common.array_table import AddressTable
 from anycontact.common.robot_params import RobotParams, load_robot_params
 from anycontact.hal.interface import (
+    IDENTITY_FRAME,
     STRATEGY_CONTROL,
     Command,
     FriQuality,
@@ -58,10 +68,12 @@ from anycontact.hal.interface import (
     RobotControl,
     Strategy,
 )
+from anycontact.hal.krl_channel import KrlPhase
+from anycontact.hal.sim import command_period as cp
 from anycontact.hal.sim.command_check import CommandCheck
 from anycontact.hal.sim.config import EmulatorConfig
 from anycontact.hal.sim.fri_timing import FriLinkStatistics
-from anycontact.hal.sim.human import Scenario, VirtualHuman, load_scenario
+from anycontact.hal.sim.human import PLACED_NEW_DIRECTION, ActiveContact, Scenario, VirtualHuman, load_scenario
 from anycontact.hal.sim.integrators import CompiledIntegrator, ReferenceIntegrator
 from anycontact.hal.sim.krc_measurement import MeasurementBuilder
 from anycontact.hal.sim.krl_program import KrlProgram
@@ -93,9 +105,13 @@ __all__ = [
 
 POWER_ALL = 0x7F
 _CARTESIAN = int(Strategy.CARTESIAN_IMPEDANCE)
+_POSITION = int(Strategy.JOINT_POSITION)
 _CONTROL = {int(s): c for s, c in STRATEGY_CONTROL.items()}
 # enum members as module constants: an Enum class attribute lookup costs ~0.3 us, several per period
 _CMD, _UNACCEPTABLE, _OK, _OTHER = FriState.CMD, FriQuality.UNACCEPTABLE, FriQuality.OK, RobotControl.OTHER
+_PHASE_COMMAND = KrlPhase.COMMAND
+_PHASE_COMMAND_INT = int(KrlPhase.COMMAND)
+_NOT_RUN = -1  # LwrEmulator.step: the compiled command period was not called (or returned before recording)
 
 
 class LwrEmulator:
@@ -154,6 +170,20 @@ class LwrEmulator:
         self.builder = MeasurementBuilder(p, self.period, cfg.est_ext_gain, (enc_res, enc_noise, trq_noise, trq_bias))
         self._msr = Measurement()
         self._spare: Measurement | None = None  # the back buffer (double_buffer_measurements)
+        # the compiled command period (hal/sim/command_period.py): with the compiled integrator only; the
+        # address tables of the measurement objects written (swapped with them) and of the last answer
+        self._compiled_period = isinstance(self.integrator, CompiledIntegrator)
+        self._msr_tab: np.ndarray | None = cp.message_table(self._msr).table
+        self._spare_tab: np.ndarray | None = None
+        self._src: tuple | None = None  # (answer's float block, KRL ints, KRL reals, its table)
+        self._identity = IDENTITY_FRAME.copy()
+        self._main_tab: AddressTable | None = None  # built by reset (the last command is new there)
+        # the compiled call's hand-placement arguments when it places no hand: (place, table, point, body, ids)
+        self._no_touching = (False, np.zeros((8, 5), dtype=np.int64), np.zeros(3), 0)
+        # the compiled call's constants, in CI_* order (ticks, FRI window, COMMAND phase, hand, forearm)
+        self._period_consts_i = np.array([self._n_ticks, self.link.window, _PHASE_COMMAND_INT, *self.human.mocap_ids],
+                                         dtype=np.int64)  # fmt: skip
+        self._period_consts_f = np.array([self.period])
         self._last_cmd = Command()
         self.builder.set_limits(self.limits.lo, self.limits.hi)
         self._m_diag = np.zeros(n)
@@ -161,6 +191,8 @@ class LwrEmulator:
         self.builder.bind(arm.q, arm.qd, arm.tau_J, arm.tau_m_applied, sp.cmd_jnt_pos, self._m_diag, sp.cmd_jnt_pos,
                           sp.offset)  # fmt: skip
         self.reset()
+        if self._compiled_period:  # load it now (numba's cache), not in the first command-mode period
+            self._load_command_period()
 
     # -- construction helpers ------------------------------------------------------------------
     @staticmethod
@@ -200,6 +232,11 @@ class LwrEmulator:
         # the per-period command kernels read the last command through address tables (one array argument)
         self.setpoints.bind(self._last_cmd.floats, self._m_diag)
         self.checker.bind(self._last_cmd.floats, self.setpoints.q_target)
+        last, link = self._last_cmd, self.link
+        self._main_tab = cp.main_table((self.checker.table, self.setpoints.table, self.builder.end_table, last.floats,
+                                        last.krl.int, last.krl.real, self._identity, self.builder.bank_row,
+                                        link.state_f, link.state_i, link.bounds, self._period_consts_i,
+                                        self._period_consts_f))
         self.link.reset()
         self.program.reset()
         self.counters = {"misses": 0, "late": 0, "bad_commands": 0, "quality_fallbacks": 0, "limit_stops": 0}
@@ -225,6 +262,7 @@ class LwrEmulator:
         if self._spare is None:
             self._spare = Measurement()
             self._spare.copy_from(self._msr)
+            self._spare_tab = cp.message_table(self._spare).table
 
     def step(self, command: Command | None, answer_latency_s: float | None, record: bool = True) -> Measurement:
         """One sample period: apply ``command`` (the answer to MSR_k) and return MSR_k+1.
@@ -232,21 +270,36 @@ class LwrEmulator:
         ``record=False`` (with ``command=None``): the period is bridged but the answer's fate is
         not known yet: the caller reports it with :meth:`record_answer` before sending MSR_k+1
         (the UDP KRC, whose physics had to start before an answer that may still arrive in time)."""
-        if record:
-            lat = None if command is None else answer_latency_s
-            in_time = self.link.record(lat)
-            if not in_time:
-                self.counters["misses"] += 1
-                if command is not None:
-                    self.counters["late"] += 1
+        if not record and command is not None:
+            raise ValueError("step(record=False) bridges the period: command must be None")
+        # the virtual human's contacts and visuals for the period: they read only the arm's state and the
+        # time, which nothing before the physics changes, so they come first (the compiled command
+        # period needs them before its physics; it also places the hand when it stays on its contact)
+        touching = self.human.update(self.time, self._compiled_period)
+        code = _NOT_RUN
+        if (record and command is not None and self._compiled_period and self.state == _CMD
+                and self.strategy != _CARTESIAN and self.program.phase == _PHASE_COMMAND
+                and not self._pending_stop):  # fmt: skip
+            code = self._command_period(command, answer_latency_s, touching)
+            if code == cp.DONE or code == cp.LIMIT:
+                return self._msr
+        if code != _NOT_RUN:  # the compiled call recorded the answer (and copied it if it was in time)
+            in_time = code != cp.MISSED
+        elif record:
+            in_time = self.link.record(None if command is None else answer_latency_s)
         else:
-            if command is not None:
-                raise ValueError("step(record=False) bridges the period: command must be None")
             in_time = False
+        if not in_time and record:
+            self.counters["misses"] += 1
+            if command is not None:
+                self.counters["late"] += 1
         cmd = self._last_cmd
         if in_time:
-            cmd.copy_from(command)
             self._refl = int(command.send_seq) & 0xFFFF
+            if code == _NOT_RUN:
+                cmd.copy_from(command)
+        if touching is not None:  # the compiled command period did not get to its physics
+            self.human.place_touching(touching)
         # 2. quality fall back (and a bad command that came after its period's physics had started)
         if self._pending_stop:
             reason, self._pending_stop = self._pending_stop, ""
@@ -272,12 +325,7 @@ class LwrEmulator:
         else:
             self.setpoints.hold(self._m_diag)
         self._integrate()
-        if self._whole_ns:
-            self._time_ns += self._period_ns
-            self.time = self._time_ns / 1e9
-        else:
-            self.time = round(self.time + self.period, 9)
-        self._seq = (self._seq + 1) & 0xFFFF
+        self._advance_clock()
         # 6. safety (in the measurement's compiled call) and 7. MSR_k+1
         self._fill_measurement(check_limits=not self.arm.braked)
         return self._msr
@@ -405,28 +453,125 @@ class LwrEmulator:
         self._hold_here()
 
     def _integrate(self) -> None:
-        """One period of physics, torque loop and human forces (:mod:`anycontact.hal.sim.integrators`)."""
-        human = self.human
-        human.update(self.time)
+        """One period of physics, torque loop and human forces (:mod:`anycontact.hal.sim.integrators`; the
+        human's contacts were updated at the step's start)."""
         self.integrator.integrate(self.time, self._n_ticks)  # leaves arm.tau_J at the period's end
-        if human.active:
+        self._external_forces_done()
+
+    def _external_forces_done(self) -> None:
+        if self.human.active:
             self._external_on = True
         elif self._external_on:  # the last contact retired: clear its forces once, not every period
             self.arm.clear_external()
             self._external_on = False
+
+    def _advance_clock(self) -> None:
+        if self._whole_ns:
+            self._time_ns += self._period_ns
+            self.time = self._time_ns / 1e9
+        else:
+            self.time = round(self.time + self.period, 9)
+        self._seq = (self._seq + 1) & 0xFFFF
+
+    def _load_command_period(self) -> None:
+        """Call :func:`~anycontact.hal.sim.command_period.command_period_at` once with the argument types of
+        the real calls and the emulator's own command as the answer, missed: it records the miss and stops,
+        and the FRI statistics' state is put back as it was."""
+        link = self.link
+        saved = link.state_f.copy(), link.state_i.copy()
+        last = cp.message_table(self._last_cmd).table
+        cp.command_period_at(self._main_tab.table, self.integrator.prepare()[0], last, self._msr_tab, True, 0, -1, 0, 0,
+                             0.0, 0.0, False, False, False, *self._no_touching, math.nan)  # fmt: skip
+        link.state_f[:], link.state_i[:] = saved
+        link.sync()
+
+    def _command_period(self, command: Command, latency: float | None, touching: ActiveContact | None) -> int:
+        """Steps 1-7 of the period in one compiled call (:mod:`anycontact.hal.sim.command_period`); the
+        caller has checked the rest of the fast path's conditions (command mode, a joint strategy, the
+        program in COMMAND, no pending stop). Returns DONE or LIMIT when the period is complete; otherwise
+        :meth:`step` goes on from where the call stopped: _NOT_RUN (nothing done), MISSED (recorded, not
+        in time), FALLBACK / REFUSED / NEW_REQUEST (recorded and copied; the hand not placed on
+        ``touching``, the contact whose placement the human deferred)."""
+        flags = int(command.flags)
+        krl = command.krl
+        src = self._src
+        if src is None or command.floats is not src[0] or krl.int is not src[1] or krl.real is not src[2]:
+            try:
+                src = self._src = (command.floats, krl.int, krl.real, cp.message_table(command).table)
+            except ValueError:  # not the interface's arrays: the step-by-step path copies what it can
+                self._src = None
+                return _NOT_RUN
+        if flags != self.checker.latched or self.rng is not self.builder.bank_rng:
+            return _NOT_RUN
+        arm = self.arm
+        period_tab, contact = self.integrator.prepare()
+        if self._whole_ns:
+            t_next = (self._time_ns + self._period_ns) / 1e9
+        else:
+            t_next = round(self.time + self.period, 9)
+        dst = self._msr_tab if self._spare is None else self._spare_tab
+        prog = self.program
+        if touching is None:
+            place, vis, point, body = self._no_touching
+        else:
+            place, vis, point, body = True, touching.visual_table, touching.point_world, touching.body
+        args = (self._main_tab.table, period_tab, src[3], dst, self.strategy == _POSITION, flags, prog.ack_counter,
+                prog.strategy, int(prog.error), self.time, t_next, arm.braked, arm.clamped, contact, place, vis, point,
+                body, math.nan if latency is None else float(latency))  # fmt: skip
+        code, moved, view = cp.command_period_at(*args)
+        if code == cp.NEED_NOISE:
+            self.builder.refill(self.rng)
+            code, moved, view = cp.command_period_at(*args)
+        self.link.adopt(view)
+        if code == cp.MISSED:
+            return code
+        cmd = self._last_cmd
+        cmd.send_seq, cmd.refl_seq, cmd.flags, cmd.krl.bool_bits = (command.send_seq, command.refl_seq, command.flags,
+                                                                   krl.bool_bits)  # fmt: skip
+        if code != cp.DONE and code != cp.LIMIT:
+            return code
+        self._refl = int(command.send_seq) & 0xFFFF
+        if moved == PLACED_NEW_DIRECTION:
+            self.human.touching_placed(touching, moved)
+        self.controller.joint_targets_written(self._n_ticks)
+        if touching is not None or self.human.active:  # _external_forces_done, inline
+            self._external_on = True
+        elif self._external_on:
+            self._external_forces_done()
+        if self._whole_ns:  # the clock to MSR_k+1 (_advance_clock with the time computed above)
+            self._time_ns += self._period_ns
+        self.time = t_next
+        self._seq = (self._seq + 1) & 0xFFFF
+        if self._spare is not None:
+            self._msr, self._spare = self._spare, self._msr
+            self._msr_tab, self._spare_tab = self._spare_tab, self._msr_tab
+        if code == cp.LIMIT:
+            self._complete_measurement(True)
+        else:
+            self._interface_fields(self._msr)  # the KRL outputs were written by the compiled call
+        return code
 
     def _fill_measurement(self, check_limits: bool = False) -> None:
         """MSR_k+1; with ``check_limits`` the limit monitor checks the true state first (in the same
         compiled call) and a violation brake-stops the arm before the measurement is taken."""
         if self._spare is not None:  # write MSR_k+1 into the back buffer; MSR_k stays as it was handed out
             self._msr, self._spare = self._spare, self._msr
+            self._msr_tab, self._spare_tab = self._spare_tab, self._msr_tab
+        self._complete_measurement(check_limits)
+
+    def _complete_measurement(self, check_limits: bool) -> None:
+        """:meth:`_fill_measurement` after the buffer swap."""
         m = self._msr
         if not self._measure(m, check_limits):
             arm = self.arm
             err, reason = self.limits.check(arm.q, arm.qd, arm.tau_J)  # which limit (the slow path)
             self._brake_stop(err, reason)
             self._measure(m, False)
-        # -- interface
+        self._interface_fields(m)
+        self.program.write_outputs(m.krl.int)  # the ints and reals were zeroed by _measure
+
+    def _interface_fields(self, m: Measurement) -> None:
+        """The measurement's interface fields (FRI state, quality, statistics, ...) but the KRL outputs."""
         link = self.link
         m.send_seq = self._seq
         m.refl_seq = self._refl
@@ -441,7 +586,6 @@ class LwrEmulator:
         m.control = _CONTROL.get(self.strategy, _OTHER) if self.power else _OTHER
         m.error = self.error
         m.warning = 1 if link.quality < _OK else 0
-        self.program.write_outputs(m.krl.int)  # the ints and reals were zeroed by _measure
         m.krl.bool_bits = 0
         m.recv_ns = 0
 
