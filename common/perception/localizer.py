@@ -3,7 +3,7 @@
 Pipeline of :meth:`ContactLocalizer.process` (every image is the depth frame sub-sampled by
 ``stride``, 320x240 for a Kinect frame at the default stride 2). Steps 1-4 look at every pixel and
 run as one compiled pass (:func:`.kernels.classify_pixels`); steps 5-6 work on the few human
-candidates it leaves, in numpy and OpenCV:
+candidates it leaves, in numpy, OpenCV and one more compiled kernel:
 
 1. Foreground: valid pixels nearer than the static background model (every valid pixel while
    none was learned). ``process(..., learn_background=True)`` also folds the frame into the
@@ -14,7 +14,8 @@ candidates it leaves, in numpy and OpenCV:
 3. Workspace box: points outside the box (floor, walls, far clutter) are dropped.
 4. Robot self-filter: the signed distance of every point to every link capsule of the parameter
    file at the robot's configuration q (Pinocchio forward kinematics); points within
-   ``robot_margin_m`` of the surface are the robot. Never the simulator's segmentation.
+   ``robot_margin_m`` of the surface are the robot. Never the simulator's segmentation. For the
+   others (the human candidates) the pass keeps the nearest capsule and the distance to it.
 5. Human clusters: the remaining points as an image mask (cropped to their bounding box), opened
    (OpenCV morphology, removes speckle and the sensor's edge noise), split into 8-connected
    components (OpenCV); components smaller than ``min_cluster_points`` are noise.
@@ -23,11 +24,11 @@ candidates it leaves, in numpy and OpenCV:
    itself or by the link, and removed by the self-filter margin), so the visible points nearest
    the robot are biased towards the camera. The contact is therefore found from the cluster's
    local patch facing the robot: a sphere is fitted to it (the local curvature of a hand or
-   finger) and the contact is the robot-surface point closest to that sphere, on the link whose
-   capsule it is nearest to. Without a plausible fit, the weighted mean of the nearest points'
-   projections on the most supported link is used (lower confidence). One contact per touching
-   cluster, so several clusters give several contacts; a cluster nearest to the fixed base
-   (link 0) gives none.
+   finger; compiled, :func:`.kernels.fit_patch_sphere`) and the contact is the robot-surface
+   point closest to that sphere, on the link whose capsule it is nearest to. Without a plausible
+   fit, the weighted mean of the nearest points' projections on the most supported link is used
+   (lower confidence). One contact per touching cluster, so several clusters give several
+   contacts; a cluster nearest to the fixed base (link 0) gives none.
 
 Limits: one camera sees one side of the robot: a hand hidden behind a link gives no contact (or
 only its visible forearm's). Where link capsules overlap (elbow, wrist) a hand touching one link
@@ -48,7 +49,7 @@ import numpy as np
 from anycontact.common.perception.background import BackgroundModel
 from anycontact.common.perception.geometry import RobotSurface
 from anycontact.common.perception.intrinsics import Intrinsics
-from anycontact.common.perception.kernels import classify_pixels
+from anycontact.common.perception.kernels import FIT_NONE, FIT_OK, classify_pixels, fit_patch_sphere
 from anycontact.common.robot_params import RobotParams
 
 #: Frames folded into the background model at start-up (each one also located): ~0.17 s at 30 Hz.
@@ -151,7 +152,10 @@ class ContactLocalizer:
         n = h * w
         self._human_idx = np.empty(n, np.int64)
         self._human_pts = np.empty((n, 3))
+        self._human_dist = np.empty(n)  # signed distance to the nearest capsule [m]
+        self._human_cap = np.empty(n, np.int64)  # ... and its index
         self._robot_idx = np.empty(n, np.int64)
+        self._sphere = np.empty(4)  # fit_patch_sphere's (centre, radius)
 
     def ensure_camera(self, intrinsics: Intrinsics, T_world_cam: np.ndarray) -> None:
         """Switch to another camera only when the intrinsics or the pose changed."""
@@ -214,14 +218,16 @@ class ContactLocalizer:
         s.update(q)
         n_fg, n_h, n_r = classify_pixels(
             small, self.background.threshold_mm, self._rays_world, self._origin, self._lo, self._hi,
-            s.a, s.ab, s.ab_len2, s.radius, cfg.robot_margin_m, self._human_idx, self._human_pts, self._robot_idx,
+            s.a, s.ab, s.ab_len2, s.radius, cfg.robot_margin_m, self._human_idx, self._human_pts, self._human_dist,
+            self._human_cap, self._robot_idx,
         )
         res.n_foreground, res.n_human, res.n_robot = n_fg, n_h, n_r
         res.robot_pixels = self._robot_idx[:n_r].copy()
         if n_h < cfg.min_cluster_points:
             return res
-        h_idx, h_pts = self._human_idx[:n_h], self._human_pts[:n_h].copy()
-        h_dist = s.distances(h_pts)  # (N, C), N = the human candidates only
+        # the human candidates only (views; each cluster's selection below copies)
+        h_idx, h_pts = self._human_idx[:n_h], self._human_pts[:n_h]
+        h_dist, h_cap = self._human_dist[:n_h], self._human_cap[:n_h]
         lab = self._cluster_labels(h_idx)
         stats = np.bincount(lab, minlength=1)
         for L in range(1, len(stats)):
@@ -229,7 +235,7 @@ class ContactLocalizer:
                 continue
             res.n_clusters += 1
             sel = lab == L
-            contact = self._cluster_contact(h_pts[sel], h_dist[sel])
+            contact = self._cluster_contact(h_pts[sel], h_dist[sel], h_cap[sel])
             if contact is not None:
                 res.contacts.append(contact)
         return res
@@ -253,8 +259,9 @@ class ContactLocalizer:
         _, labels = cv2.connectedComponents(mask, connectivity=8)
         return labels[rows - r0, cols - c0]
 
-    def _cluster_contact(self, pts: np.ndarray, dist: np.ndarray) -> PerceivedContact | None:
-        """The contact of one human cluster (its points and their capsule distances), if it touches.
+    def _cluster_contact(self, pts: np.ndarray, d: np.ndarray, nearest_cap: np.ndarray) -> PerceivedContact | None:
+        """The contact of one human cluster, if it touches: its points (N, 3) [m, world], their signed
+        distance to the robot surface (N,) [m] and the index of the capsule nearest to each (N,).
 
         The human surface near the robot is hidden (by the human itself for a contact facing the
         camera, by the link for one facing away), so the nearest visible points are biased towards
@@ -265,8 +272,6 @@ class ContactLocalizer:
         nearest points on the link surface (lower confidence).
         """
         cfg, s = self.cfg, self.surface
-        nearest_cap = np.argmin(dist, axis=1)
-        d = dist[np.arange(len(pts)), nearest_cap]
         i0 = int(np.argmin(d))
         d0 = float(d[i0])
         if d0 > cfg.contact_threshold_m or not self._contact_caps[nearest_cap[i0]]:
@@ -305,31 +310,19 @@ class ContactLocalizer:
         residual exceeds 2.5 times the RMS (noise, edge pixels, a second body part).
         """
         cfg = self.cfg
-        p0 = pts[i0]
-        sel = (np.einsum("ij,ij->i", pts - p0, pts - p0) < cfg.fit_radius_m**2) & (d < d[i0] + cfg.fit_band_m)
-        patch = pts[sel]
-        fit = None
-        for _ in range(2):
-            if len(patch) < cfg.fit_min_points:
+        status = fit_patch_sphere(
+            pts, d, i0, cfg.fit_radius_m, cfg.fit_band_m, cfg.fit_min_points, cfg.fit_geometric_iterations,
+            self._sphere,
+        )
+        if status == FIT_NONE:
+            return None
+        if status == FIT_OK:
+            centre, radius = self._sphere[:3].copy(), float(self._sphere[3])
+        else:  # a singular normal-equation system (degenerate patch): the lstsq version decides
+            fit = _fit_patch_sphere_lstsq(pts, d, i0, cfg)
+            if fit is None:
                 return None
-            m = patch.mean(axis=0)
-            x = patch - m
-            A = np.empty((len(x), 4))
-            A[:, :3] = 2.0 * x
-            A[:, 3] = 1.0
-            sol, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", x, x), rcond=None)
-            r2 = sol[3] + sol[:3] @ sol[:3]
-            if r2 <= 0:
-                return None
-            fit = (sol[:3] + m, float(np.sqrt(r2)))
-            res = np.abs(np.linalg.norm(patch - fit[0], axis=1) - fit[1])
-            keep = res <= max(2.5 * np.sqrt(np.mean(res * res)), 0.002)
-            if keep.all():
-                break
-            patch = patch[keep]
-        centre, radius = fit
-        if cfg.fit_geometric_iterations:
-            centre, radius = _refine_sphere(patch, centre, radius, cfg.fit_geometric_iterations)
+            centre, radius = fit
         lo, hi = cfg.fit_sphere_radius_m
         if not lo <= radius <= hi:
             return None
@@ -363,6 +356,42 @@ class ContactLocalizer:
         link_caps = np.flatnonzero(s.link == link)
         cap = int(link_caps[np.argmin(np.abs(s.distances(mean[None, :])[0, link_caps]))])
         return cap, mean
+
+
+def _fit_patch_sphere_lstsq(
+    pts: np.ndarray, d: np.ndarray, i0: int, cfg: PerceptionConfig
+) -> tuple[np.ndarray, float] | None:
+    """(centre, radius) of the patch sphere by ``np.linalg.lstsq``, or None (no plausible fit).
+
+    The array version of :func:`.kernels.fit_patch_sphere` (same steps): used where its normal
+    equations are singular, and as the reference the tests compare the kernel with.
+    """
+    p0 = pts[i0]
+    sel = (np.einsum("ij,ij->i", pts - p0, pts - p0) < cfg.fit_radius_m**2) & (d < d[i0] + cfg.fit_band_m)
+    patch = pts[sel]
+    fit = None
+    for _ in range(2):
+        if len(patch) < cfg.fit_min_points:
+            return None
+        m = patch.mean(axis=0)
+        x = patch - m
+        A = np.empty((len(x), 4))
+        A[:, :3] = 2.0 * x
+        A[:, 3] = 1.0
+        sol, *_ = np.linalg.lstsq(A, np.einsum("ij,ij->i", x, x), rcond=None)
+        r2 = sol[3] + sol[:3] @ sol[:3]
+        if r2 <= 0:
+            return None
+        fit = (sol[:3] + m, float(np.sqrt(r2)))
+        res = np.abs(np.linalg.norm(patch - fit[0], axis=1) - fit[1])
+        keep = res <= max(2.5 * np.sqrt(np.mean(res * res)), 0.002)
+        if keep.all():
+            break
+        patch = patch[keep]
+    centre, radius = fit
+    if cfg.fit_geometric_iterations:
+        centre, radius = _refine_sphere(patch, centre, radius, cfg.fit_geometric_iterations)
+    return centre, radius
 
 
 def _refine_sphere(pts: np.ndarray, c: np.ndarray, r: float, iterations: int) -> tuple[np.ndarray, float]:
