@@ -285,6 +285,9 @@ def test_services_localise_a_touch_end_to_end(params, fabric) -> None:
         last = status.wait(lambda s: s.counters.get("processed", 0) >= 20 and "locate_us_p50" in s.counters, 5.0)
         assert last is not None, status.seen[-1:]
         assert 0 < last.counters["locate_us_p50"] <= last.counters["locate_us_p99"] < 10**6, last.counters
+        # the parts of locate: each at most the whole (medians of the same frames)
+        assert 0 <= last.counters["queue_us_p50"] <= last.counters["locate_us_p50"], last.counters
+        assert 0 < last.counters["localise_us_p50"] <= last.counters["locate_us_p50"], last.counters
         assert np.median(latency_ms) < 300.0  # sanity only (a loaded 2-core machine); figures: bench perception
         # 4. the camera goes away: nothing more to locate, readiness drops
         procs[0].terminate()

@@ -27,8 +27,10 @@ published at once whenever readiness changes, besides the regular once a second.
 Other counters: ``frames`` (handed to the localiser), ``processed`` (located and published),
 ``dropped_frames`` (replaced by a newer frame before the main thread took them), ``no_state``,
 ``bad_frames``, ``background_frames`` (folded into the background model), ``contacts``, and over the
-last 256 located frames ``delivery_us_p50/p99`` (capture stamp → arrival here) and
-``locate_us_p50/p99`` (arrival → result, waiting for the main thread included).
+last 256 located frames ``delivery_us_p50/p99`` (capture stamp → arrival here),
+``locate_us_p50/p99`` (arrival → result, waiting for the main thread included) and its parts
+``queue_us_p50/p99`` (arrival → the main thread takes the frame) and ``localise_us_p50/p99`` (the
+localiser's own time, :attr:`PerceptionResult.elapsed_ns`).
 
 Configuration (``[services.perception.config]``): ``camera`` (the camera service name, default
 ``camera``), ``background_frames``, ``max_state_offset_s`` (frames with no robot state within this
@@ -108,8 +110,9 @@ class PerceptionCore:
         }
         self.last_result: PerceptionResult | None = None
         self._pub_seq = 0  # one per published ContactLocation: lets the recorder count real losses
-        #: per located frame: delivery = capture → arrival, locate = arrival → result (waiting included)
-        self.latency = LatencyWindow(("delivery", "locate"))
+        #: per located frame: delivery = capture → arrival, locate = arrival → result (waiting included),
+        #: queue = arrival → taken by the main thread, localise = the localiser alone
+        self.latency = LatencyWindow(("delivery", "locate", "queue", "localise"))
         self.first_frame_ns = 0  # host monotonic time the first frame arrived (0 = none yet)
         self.first_located_ns = 0  # ... and the first one was located
         self.last_located_ns = 0
@@ -156,7 +159,7 @@ class PerceptionCore:
         self.last_located_ns = time.monotonic_ns()
         if not self.first_located_ns:
             self.first_located_ns = self.last_located_ns
-        self.latency.add(arrival - int(msg.stamp), self.last_located_ns - arrival)
+        self.latency.add(arrival - int(msg.stamp), self.last_located_ns - arrival, now - arrival, res.elapsed_ns)
         return m.ContactLocation(
             robot=self.robot,
             pub_seq=self._pub_seq - 1,
