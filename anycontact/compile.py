@@ -13,6 +13,7 @@ its start-up timeout compiling.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -43,10 +44,79 @@ KERNEL_MODULES = (
 
 
 def _module_files() -> list[Path]:
+    layers = _layers()
+    return [layers / m for m in KERNEL_MODULES]
+
+
+#: the interpreter tag numba puts in its cache file names (``<module>.<function>-<line>.py311.nbi``)
+PY_TAG = f"py{sys.version_info.major}{sys.version_info.minor}"
+_NUMBA_IMPORTS = (b"import numba", b"from numba")
+
+
+def _layers() -> Path:
     from anycontact.common.paths import DEPLOY_DIR
 
-    layers = DEPLOY_DIR.parent
-    return [layers / m for m in KERNEL_MODULES]
+    return DEPLOY_DIR.parent
+
+
+def numba_sources(root: Path | None = None) -> list[Path]:
+    """Every module under ``common/``, ``hal/`` and ``services/`` of ``root`` (the installed layers)
+    that imports numba, sorted: the sources a kernel cache can depend on."""
+    root = _layers() if root is None else root
+    out = []
+    for layer in ("common", "hal", "services"):
+        for f in (root / layer).rglob("*.py"):
+            text = f.read_bytes()
+            if any(i in text for i in _NUMBA_IMPORTS):
+                out.append(f)
+    return sorted(out)
+
+
+def kernel_fingerprint(root: Path | None = None) -> str:
+    """SHA-256 over the relative paths and contents of :func:`numba_sources`."""
+    root = _layers() if root is None else root
+    h = hashlib.sha256()
+    for f in numba_sources(root):
+        h.update(f.relative_to(root).as_posix().encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+def _stamp(root: Path) -> Path:
+    return root / "common" / "__pycache__" / f"numba-kernels.{PY_TAG}.sha256"
+
+
+def caches_are_stale(root: Path | None = None) -> bool:
+    """Whether this interpreter's kernel caches were built from other sources than today's (or it is not
+    known what from: no fingerprint kept). Reads only."""
+    root = _layers() if root is None else root
+    try:
+        return _stamp(root).read_text().strip() != kernel_fingerprint(root)
+    except OSError:
+        return True
+
+
+def clear_stale_caches(root: Path | None = None) -> int:
+    """When :func:`caches_are_stale`, delete this interpreter's numba cache files of every kernel source
+    and keep today's fingerprint; the number of files deleted (0 when nothing was stale). A read-only
+    install (nothing can be deleted or written) is left as it is."""
+    root = _layers() if root is None else root
+    if not caches_are_stale(root):
+        return 0
+    deleted = 0
+    try:
+        for f in numba_sources(root):
+            cache = f.parent / "__pycache__"
+            for c in [*cache.glob(f"{f.stem}.*.{PY_TAG}.nbi"), *cache.glob(f"{f.stem}.*.{PY_TAG}.*nbc")]:
+                c.unlink(missing_ok=True)
+                deleted += 1
+        stamp = _stamp(root)
+        stamp.parent.mkdir(exist_ok=True)
+        tmp = stamp.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(kernel_fingerprint(root) + "\n")
+        tmp.replace(stamp)
+    except OSError:
+        pass
+    return deleted
 
 
 def missing_caches() -> list[str]:
@@ -84,7 +154,10 @@ def compile_all(report: bool = True) -> float:
 
 
 def ensure_compiled(log: object = print) -> None:
-    """Compile in a child process when a kernel cache is missing (what ``anycontact up`` calls)."""
+    """Compile in a child process when a kernel cache is missing or stale (what ``anycontact up`` calls)."""
+    cleared = clear_stale_caches()
+    if cleared:
+        log(f"kernel sources changed since their numba caches were built: {cleared} cache files deleted")  # type: ignore[operator]
     missing = missing_caches()
     if not missing:
         return
@@ -101,7 +174,13 @@ def main(argv: list[str] | None = None) -> int:
         missing = missing_caches()
         for f in missing:
             print(f"no numba cache: {f}")
-        return 1 if missing else 0
+        stale = caches_are_stale()
+        if stale:
+            print(f"numba caches not known to match today's kernel sources ({_stamp(_layers())})")
+        return 1 if missing or stale else 0
+    cleared = clear_stale_caches()
+    if cleared:
+        print(f"anycontact compile: kernel sources changed, {cleared} stale cache files deleted", flush=True)
     total = compile_all()
     print(f"anycontact compile: every kernel compiled or loaded from the cache in {total:.1f} s")
     return 0

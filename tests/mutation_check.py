@@ -154,7 +154,10 @@ def _cache_files(source: Path) -> list[Path]:
 
 
 def _run_pytest(tests: tuple[str, ...]) -> tuple[int, str, float]:
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")  # no .pyc of mutated sources
+    # no .pyc of mutated sources; and the suite's start must not delete every kernel cache because a
+    # kernel source differs from the fingerprint (anycontact.compile.clear_stale_caches): this script
+    # keeps the caches itself, and a KILLED kernel mutation shows the mutated source ran
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", ANYCONTACT_KEEP_KERNEL_CACHES="1")
     env.setdefault("MUJOCO_GL", "egl")
     t0 = time.perf_counter()
     try:
