@@ -285,7 +285,8 @@ def test_3_newton_steps_spread_over_several_joints_in_motion_are_detected_within
     for at least one of them (65-75 ms measured), the pooled excess over the model-error bound
     catches every detectable step within 60 ms, and nothing is detected between the steps."""
     onset_base = np.asarray(EstimatorConfig().detection.onset_base)
-    per_joint = EstimatorConfig(detection=DetectionConfig(onset_excess_norm=False))
+    # the per-joint test as it was then (the re-anchor at a contact's end, added later, brings it to 40 ms here)
+    per_joint = EstimatorConfig(detection=DetectionConfig(onset_excess_norm=False, release_reanchor=False))
     worst = {"pooled": 0.0, "per_joint": 0.0}
     for pose, seed in (("table", 6), ("wrist_singular", 8), ("home", 9)):
         rec = em.step_case(params, pose, 0.6, seed, mass_error=0.05)
@@ -498,6 +499,28 @@ def test_an_undetectable_step_in_motion_is_not_absorbed_into_the_baseline(params
     onset_base = np.asarray(EstimatorConfig().detection.onset_base)
     no_hold = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(edge_time_s=0.0)))
     assert em.detected_outside_contacts(rec, no_hold) >= 10
+    tr = em.replay(rec, params)
+    assert em.detected_outside_contacts(rec, tr) == 0
+    checked = 0
+    for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
+        if em.detectable(rec, c, onset_base):
+            checked += 1
+            assert d <= 0.060, (c, d)
+    assert checked >= 3
+
+
+@pytest.mark.slow
+def test_a_contacts_end_re_anchors_the_frozen_baseline(params: RobotParams) -> None:
+    """The fresh draw of seed 24 (home ±8°, 0.6 rad/s, link masses ±5 % off): the baseline frozen
+    through a detected step keeps, after its end, the mass error's drift since the onset in c (within
+    the bound, so the latch clears), and the next steps land on that offset. Keeping the frozen
+    baseline (``release_reanchor`` off, the detector before this change) misses the last step and
+    detects ~50 cycles with no push on; re-anchoring b, Ȳ, M̄q̈ on r, Y, M q̈ at the contact's end
+    (joints holding no edge) detects every detectable step within 60 ms and nothing in between."""
+    rec = em.step_case(params, "home", 0.6, 24, mass_error=0.05, jitter_deg=8.0)
+    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
+    frozen = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(release_reanchor=False)))
+    assert em.detected_outside_contacts(rec, frozen) >= 20
     tr = em.replay(rec, params)
     assert em.detected_outside_contacts(rec, tr) == 0
     checked = 0

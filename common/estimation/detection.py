@@ -50,6 +50,15 @@ Two tests run every cycle, per joint i, on the residual r [Nm]:
    comes, or ``edge_hold_s`` passes. Each joint's b_i and row i of Ȳ, M̄q̈ keep one gain per
    cycle, so they stay the same weighted past and the bound above stays exact.
 
+   *Re-anchor at a contact's end* (``release_reanchor``, default; needs the edge hold): b, Ȳ, M̄q̈
+   are frozen through a detected contact, so after the latch clears c still holds the mass error's
+   drift since the onset (within the bound, which is why the latch could clear), and a next step
+   lands on that offset: it can bring c back towards 0 and go unseen, or its release can look like a
+   step. When the latch clears, every joint holding no edge (its onset edge undone by the release,
+   or never seen there) takes b_i = r_i and row i of Ȳ, M̄q̈ = Y, M q̈ of this cycle: one weighted
+   past of all three, so the bound stays exact and starts again from 0. A joint still holding an
+   edge may still carry the contact (the latch clears on the whole bound) and keeps its baseline.
+
    Start-up: for ``warmup_s`` after a (re)start the residual settles onto the model error (it
    starts from r = 0); meanwhile b follows r exactly and only test 1 decides.
 
@@ -147,6 +156,9 @@ class DetectionConfig(ConfigStruct, frozen=True):
     edge_time_s: float = 0.04
     edge_ratio: float = 0.5
     edge_hold_s: float = 1.0
+    #: when a detected contact ends (needs ``edge_time_s`` > 0), b, Ȳ, M̄q̈ of every joint holding no
+    #: edge restart from this cycle's r, Y, M q̈ instead of keeping their values frozen at its onset
+    release_reanchor: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in DETECTION_MODES:
@@ -240,7 +252,7 @@ class ContactDetector:
                                 cfg.edge_time_s, cfg.edge_ratio, cfg.edge_hold_s])
         self._cfg_i = np.array([cfg.on_cycles, cfg.off_cycles, kern.STAT_MAX if cfg.mode == "max" else kern.STAT_L2,
                                 cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base,
-                                cfg.onset_excess_norm], dtype=np.int64)
+                                cfg.onset_excess_norm, cfg.release_reanchor], dtype=np.int64)
         #: [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio] (kernels.DF_*)
         self._state_f = np.zeros(6)
         #: [detected, onsets, absolute latch, its count, onset latch, its count] (kernels.DI_*)

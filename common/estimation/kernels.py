@@ -614,10 +614,11 @@ DI_DETECTED, DI_ONSETS, DI_LATCH_ABS, DI_LATCH_ONSET = 0, 1, 2, 4
 #: config float [ε, κ, isolation_ratio, baseline_time_s, warmup_s, track_ratio, release_ratio, g0,
 #: edge_time_s, edge_ratio, edge_hold_s],
 #: int [on_cycles, off_cycles, mode, onset_model_bound, dynamic, release scales only the base,
-#: the onset statistic is the pooled excess over the model-error bound]
+#: the onset statistic is the pooled excess over the model-error bound, re-anchor at a contact's end]
 DC_EPS, DC_KAPPA, DC_ISO, DC_BASELINE_T, DC_WARMUP, DC_TRACK, DC_RELEASE, DC_G0 = range(8)
 DC_EDGE_T, DC_EDGE_RATIO, DC_EDGE_HOLD = 8, 9, 10
 DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE, DCI_EXCESS = range(7)
+DCI_REANCHOR = 7  # a contact's end re-anchors the baseline on the edge test's fast filter
 
 
 @nb.njit(**JIT)
@@ -747,6 +748,20 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
             track = v if v > track else track
     n = r.shape[0]
     edges = cfg_f[DC_EDGE_T] > 0.0 and tracking
+    if edges and onset and was and not detected and cfg_i[DCI_REANCHOR]:
+        # the contact is gone: r is the model error again, but the baseline frozen since the onset
+        # still holds r of then, and c the mass error's drift since (within the bound, yet a next
+        # step lands on it and looks like nothing, or its release like a step). Where the edge test
+        # holds no edge (the contact's onset edge was undone by its release, or never showed on
+        # that joint) re-anchor b_i and row i of Ȳ, M̄q̈ on this cycle's r, Y, M q̈: one weighted
+        # past of all three, so the onset bound stays exact. A joint still holding an edge may still
+        # carry the contact (the latch clears on the whole model-error bound): it keeps its baseline.
+        for i in range(n):
+            if V[DV_EDGE_HOLD, i] == 0.0:
+                V[DV_BASELINE, i] = r[i]
+                V[DV_BASELINE_MQDD, i] = V[DV_MQDD, i]
+                for l in range(n):  # noqa: E741
+                    Y_base[i, l] = Y[i, l]
     if edges:  # Y_base is (2n, n): rows n.. the edge test's fast filter of Y
         edge_hold(r, dt, not onset, detected, Y, Y_base[n:], V, cfg_f)
     if onset and not detected and track <= cfg_f[DC_TRACK] and dt > 0.0:
