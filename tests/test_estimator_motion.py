@@ -496,17 +496,9 @@ def test_an_undetectable_step_in_motion_is_not_absorbed_into_the_baseline(params
     r from the edge to the release, and nothing is detected outside the pushes, while the
     detectable steps are still seen within 60 ms."""
     rec = em.step_case(params, "home", 0.6, 19, mass_error=0.05, jitter_deg=8.0)
-    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
     no_hold = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(edge_time_s=0.0)))
     assert em.detected_outside_contacts(rec, no_hold) >= 10
-    tr = em.replay(rec, params)
-    assert em.detected_outside_contacts(rec, tr) == 0
-    checked = 0
-    for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
-        if em.detectable(rec, c, onset_base):
-            checked += 1
-            assert d <= 0.060, (c, d)
-    assert checked >= 3
+    _assert_clean_and_in_time(rec, em.replay(rec, params))
 
 
 @pytest.mark.slow
@@ -518,10 +510,14 @@ def test_a_contacts_end_re_anchors_the_frozen_baseline(params: RobotParams) -> N
     detects ~50 cycles with no push on; re-anchoring b, Ȳ, M̄q̈ on r, Y, M q̈ at the contact's end
     (joints holding no edge) detects every detectable step within 60 ms and nothing in between."""
     rec = em.step_case(params, "home", 0.6, 24, mass_error=0.05, jitter_deg=8.0)
-    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
     frozen = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(release_reanchor=False)))
     assert em.detected_outside_contacts(rec, frozen) >= 20
-    tr = em.replay(rec, params)
+    _assert_clean_and_in_time(rec, em.replay(rec, params))
+
+
+def _assert_clean_and_in_time(rec: em.Recording, tr: em.Trace) -> None:
+    """Nothing detected outside the pushes, and each of the (at least 3) detectable steps within 60 ms."""
+    onset_base = np.asarray(EstimatorConfig().detection.onset_base)
     assert em.detected_outside_contacts(rec, tr) == 0
     checked = 0
     for c, d in zip(rec.contacts, em.step_delays(rec, tr), strict=True):
