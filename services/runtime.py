@@ -354,6 +354,21 @@ class Service:
         self._status_thread = threading.Thread(target=self._status_loop, name=f"status-{self.name}", daemon=True)
         self._status_thread.start()
 
+    def _undeclare_subscribers(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+        self._subs.clear()
+
+    def sever(self) -> None:
+        """Cut this service off the fabric at once, as a process that dies is: stop, undeclare its
+        subscribers (nothing it receives from now on is processed, so it publishes nothing new) and
+        then its liveliness token. :meth:`finish` does the rest (teardown, final status)."""
+        self.stop.set()
+        self._undeclare_subscribers()
+        if self.zs is not None:
+            self.zs.undeclare_token(self.topics.alive(self.name))
+
     def finish(self) -> int:
         """Leave the fabric: stop, :meth:`teardown`, undeclare subscribers and the token; the
         session stays open (its owner closes it). Returns 1 if teardown failed, else 0."""
@@ -365,10 +380,7 @@ class Service:
         except Exception:
             log.error("%s teardown failed:\n%s", self.name, traceback.format_exc())
             code = 1
-        for s in self._subs:
-            with contextlib.suppress(Exception):
-                s.undeclare()
-        self._subs.clear()
+        self._undeclare_subscribers()
         self.set_state("stopped")
         if self.zs is not None:
             self.zs.undeclare_token(self.topics.alive(self.name))

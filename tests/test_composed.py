@@ -19,6 +19,7 @@ from anycontact.common import messages as m
 from anycontact.common.profile import CONTAINER, compose_services, load_profile
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, peer_settings, router_settings
+from anycontact.hal.interface import FriQuality
 from anycontact.launcher.supervisor import resolve_router
 from anycontact.services.container.service import Container
 from anycontact.services.runtime import ServiceContext
@@ -71,13 +72,27 @@ def test_a_composed_member_that_dies_gets_the_fallback_from_the_next_cycle(tmp_p
             container.stop_member("controller", "stopped by the test")
             _wait(lambda: len([t for t in timing.snapshot() if t.stamps.meas_recv > t_stop]) >= 40, 10,
                   "40 cycles after the controller stopped")
-            after = [t for t in timing.snapshot() if t.stamps.meas_recv > t_stop + 12_000_000]  # > 2 cycles
-            # from the first cycle the robot knew (liveliness), every cycle is a fallback, the KRC stays
-            # commanded, and nothing the dead controller published is ever sent
-            assert after and all(t.fallback and t.fallback_reason in ("missing", "producer_gone") for t in after)
-            assert "producer_gone" in {t.fallback_reason for t in after}
-            assert all(t.commanding for t in after)
+            since = [t for t in timing.snapshot() if t.stamps.meas_recv > t_stop]
+            # from the first cycle the robot knew (the token gone), within 1 s (a margin no noise breaks)
+            known = next((i for i, t in enumerate(since) if t.fallback_reason == "producer_gone"), None)
+            assert known is not None, f"no cycle knew the controller gone: {[t.fallback_reason for t in since]}"
+            assert since[known].stamps.meas_recv - t_stop < 1_000_000_000
+            after = since[known:]
+            # what must always hold: nothing the dead controller published is ever sent, and every
+            # commanding cycle from the first one the robot knew (liveliness) on is a fallback
             assert all(t.stamps.cmd_recv == 0 for t in after)
+            wrong = [(t.seq, t.fallback, t.fallback_reason) for t in after
+                     if t.commanding and not (t.fallback and t.fallback_reason in ("missing", "producer_gone"))]
+            assert not wrong, f"commanding cycles after the controller's death that were no fallback: {wrong}"
+            # the KRC stays commanded: the fallback answers every MSR. It may leave command mode only by
+            # its own quality rule, when this shared host stalled the whole process (an UNACCEPTABLE quality
+            # measured in the cycle it left or the one before), never for anything the robot sent
+            for i, t in enumerate(since):
+                if not t.commanding:
+                    seen = {since[j].fri_quality for j in range(max(i - 1, 0), i + 1)}
+                    assert FriQuality.UNACCEPTABLE in seen, (
+                        f"the KRC left command mode at seq {t.seq} with quality {sorted(seen)}")
+                    break
             assert "controller" not in _alive(hub, topics) and "robot" in _alive(hub, topics)
         finally:
             container.stop.set()

@@ -70,6 +70,11 @@ class Container:
     def stop_member(self, name: str, reason: str = "stopped") -> None:
         """Take one member out of the process (as if its process had died)."""
         self.failed[name] = reason
+        svc = self.members.get(name)
+        if svc is not None and not getattr(svc, "_finished", False):
+            # first off the fabric, like a dead process: a graceful finish() would run its teardown
+            # (milliseconds of undeclaring under load) while its callbacks still answered
+            svc.sever()
         log.error("%s: %s; its liveliness token is withdrawn", name, reason)
         self._stop_member(name)
 
