@@ -12,9 +12,10 @@ reads an existing recording with ``--recording`` — and from the recording's st
   on, the share whose contact point was valid and fresh (status ok); ``episodes`` and per
   episode the cycles counted (a contact the estimator never detected counts no cycles: it is
   listed with ``detected = false``);
-* ``perception``: contact-location rate [Hz], capture → contact-published latency p50/p95 [ms],
-  the interval between locations; ``depth``: depth-frame rate as recorded, capture → recorded
-  latency; the camera's and perception's counters (frames, late renders, dropped frames);
+* ``perception``: contact-location rate [Hz], capture → contact-published latency p50/p95/p99 [ms]
+  (also split into the frames that carry a contact and the others), the interval between
+  locations; ``depth``: depth-frame rate as recorded, capture → recorded latency;
+  the camera's and perception's counters (frames, late renders, dropped frames);
 * ``control``: end-to-end cycle latency p50/p99 [µs] and deadline misses while commanding — the
   chain the depth pipeline must never slow down;
 * ``cpu`` (when it ran the demo): every service's share of one core [%] in the steady state, from
@@ -28,7 +29,6 @@ The figures depend on the machine's load (printed with them): compare runs made 
 from __future__ import annotations
 
 import os
-import re
 import subprocess
 import sys
 import tempfile
@@ -42,9 +42,7 @@ from anycontact.bench import bench_parser, write_report
 from anycontact.common import messages as m
 from anycontact.common import topics as tp
 from anycontact.common.recording.mcap_log import LogContents, read_log
-
-_SEQ = re.compile(rb'"seq":(\d+)')
-_STAMP = re.compile(rb'"stamp":(\d+)')
+from anycontact.common.recording.streams import depth_header
 
 
 def _p(a: np.ndarray, q: float) -> float:
@@ -61,7 +59,8 @@ def analyse(path: str | os.PathLike[str]) -> dict:
     det, age, status, loc, tim, meas, gt = [], [], [], [], [], [], []
     depth: dict[int, tuple[int, int]] = {}
     counters: dict[str, dict] = {}
-    for rec in read_log(path, LogContents()):
+    contents = LogContents()
+    for rec in read_log(path, contents):
         s = tp.stream_of(rec.topic)
         if s == tp.ESTIMATE:
             e = dec_est.decode(rec.data)
@@ -74,14 +73,16 @@ def analyse(path: str | os.PathLike[str]) -> dict:
             gt.append((g.stamp, bool(g.contacts)))
         elif s == tp.CONTACTS:
             c = dec_loc.decode(rec.data)
-            loc.append((c.frame_stamp, c.pub_stamp))
+            loc.append((c.frame_stamp, c.pub_stamp, len(c.contacts)))
         elif s == tp.TIMING:
             t = dec_tim.decode(rec.data)
             tim.append((t.latency, t.commanding, t.deadline_met))
-        elif s == tp.DEPTH:  # only the header fields (the image is most of the JSON text)
-            seq, stamp = _SEQ.search(rec.data), _STAMP.search(rec.data)
-            if seq and stamp:
-                depth[int(seq.group(1))] = (int(stamp.group(1)), rec.log_time_ns)
+        elif s == tp.DEPTH:  # only the header fields (the image is most of the message)
+            try:
+                seq, stamp = depth_header(rec.data, rec.encoding)
+            except (ValueError, KeyError, msgspec.DecodeError):
+                continue
+            depth[seq] = (stamp, rec.log_time_ns)
         elif s == tp.STATUS:
             counters[rec.topic.split("/")[2]] = dec_st.decode(rec.data).counters
     out: dict = {"recording": str(path)}
@@ -98,19 +99,31 @@ def analyse(path: str | os.PathLike[str]) -> dict:
     if gt and meas:
         out["in_contact"] = _in_contact(np.array(meas, np.int64), det_a, st_a, gt)
     if len(loc) > 2:
-        fs, pb = np.array(loc, float).T
+        fs, pb, nc = np.array(loc, float).T
         lat, iv = (pb - fs) / 1e6, np.diff(pb) / 1e6
+        with_contact = nc > 0
         out["perception"] = {
             "locations": len(loc),
+            "contact_frames": int(with_contact.sum()),
             "rate_hz": float((len(pb) - 1) / ((pb[-1] - pb[0]) / 1e9)),
             "capture_to_contact_ms_p50": _p(lat, 50),
             "capture_to_contact_ms_p95": _p(lat, 95),
+            "capture_to_contact_ms_p99": _p(lat, 99),
+            # the frames that carry a contact (clustering, sphere fit, surface point) and the others
+            "contact_frames_ms_p50": _p(lat[with_contact], 50),
+            "contact_frames_ms_p95": _p(lat[with_contact], 95),
+            "contact_frames_ms_p99": _p(lat[with_contact], 99),
+            "empty_frames_ms_p50": _p(lat[~with_contact], 50),
+            "empty_frames_ms_p95": _p(lat[~with_contact], 95),
+            "empty_frames_ms_p99": _p(lat[~with_contact], 99),
             "interval_ms_p50": _p(iv, 50),
             "interval_ms_p95": _p(iv, 95),
             "counters": counters.get("perception", {}),
         }
     if len(depth) > 2:
         st, lg = np.array([depth[k] for k in sorted(depth)], float).T
+        # log times are wall clock (arrival at the recorder), the stamps host monotonic
+        lg -= float(contents.metadata.get("run", {}).get("wall_minus_monotonic_ns", 0))
         out["depth"] = {
             "frames": len(depth),
             "rate_hz": float((len(lg) - 1) / ((lg[-1] - lg[0]) / 1e9)),
@@ -250,14 +263,18 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--cpu-warmup", type=float, default=5.0,
                     help="[s] after a service appeared, left out of its CPU share")
     args = ap.parse_args(argv)
+    from anycontact.bench._host import describe, line
+
+    host = describe(with_floor=False)
     load0 = os.getloadavg()
     sampler = None if args.recording else CpuSampler(args.cpu_warmup)
     path = Path(args.recording) if args.recording else _run_demo(args.profile, args.seconds, sampler)
-    res = {"benchmark": "perception_age", "loadavg_before": load0, "loadavg_after": os.getloadavg(),
+    res = {"benchmark": "perception_age", "host": host, "loadavg_before": load0, "loadavg_after": os.getloadavg(),
            **analyse(path)}
     if sampler is not None:
         res["cpu"] = sampler.shares()
     pt = res["point"]
+    print(line(host))
     print(f"recording {path} (load average {load0[0]:.1f} before, {res['loadavg_after'][0]:.1f} after)")
     print(f"contact point age over {pt['detected_with_point']} detected cycles with a point: p50 "
           f"{pt['age_ms_p50']:.0f} ms, p95 {pt['age_ms_p95']:.0f} ms; refused as stale "
@@ -271,12 +288,15 @@ def main(argv: list[str]) -> int:
     if "perception" in res:
         pe = res["perception"]
         print(f"perception: {pe['rate_hz']:.1f} locations/s, capture -> contact p50 "
-              f"{pe['capture_to_contact_ms_p50']:.0f} ms p95 {pe['capture_to_contact_ms_p95']:.0f} ms; "
-              f"counters {pe['counters']}")
+              f"{pe['capture_to_contact_ms_p50']:.2f} ms p95 {pe['capture_to_contact_ms_p95']:.2f} ms "
+              f"p99 {pe['capture_to_contact_ms_p99']:.2f} ms; {pe['contact_frames']} frames with a contact: "
+              f"p50 {pe['contact_frames_ms_p50']:.2f} ms p95 {pe['contact_frames_ms_p95']:.2f} ms "
+              f"p99 {pe['contact_frames_ms_p99']:.2f} ms; without: p50 {pe['empty_frames_ms_p50']:.2f} ms "
+              f"p99 {pe['empty_frames_ms_p99']:.2f} ms; counters {pe['counters']}")
     if "depth" in res:
         d = res["depth"]
         print(f"depth: {d['rate_hz']:.1f} frames/s recorded, capture -> recorded p50 "
-              f"{d['capture_to_recorded_ms_p50']:.0f} ms; camera counters {d['camera_counters']}")
+              f"{d['capture_to_recorded_ms_p50']:.1f} ms; camera counters {d['camera_counters']}")
     if "control" in res:
         c = res["control"]
         print(f"control: cycle latency p50 {c['cycle_latency_us_p50']:.0f} us p99 {c['cycle_latency_us_p99']:.0f} us, "

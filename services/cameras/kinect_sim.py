@@ -206,6 +206,8 @@ class KinectSim:
         self.noise.warm_up()
         self._ideal = np.empty((cfg.height, cfg.width), np.float32)
         self.seq = 0
+        #: the last :meth:`render`'s parts [ns]: scene update + ideal depth, noise model
+        self.last_cast_ns = self.last_noise_ns = 0
 
     # -- backends --------------------------------------------------------------------------------
     def _open_backend(self, which: str) -> str:
@@ -270,8 +272,12 @@ class KinectSim:
         stamp_ns: int | None = None,
     ) -> DepthFrame:
         """One Kinect frame of the scene at (q, hand, forearm); see :meth:`set_state`."""
+        t0 = time.monotonic_ns()
         self.set_state(q, hand, forearm)
-        depth_mm = self.noise.apply(self._render_ideal())
+        ideal = self._render_ideal()
+        t1 = time.monotonic_ns()
+        depth_mm = self.noise.apply(ideal)
+        self.last_cast_ns, self.last_noise_ns = t1 - t0, time.monotonic_ns() - t1
         return next_frame(self, depth_mm, time.monotonic_ns() if stamp_ns is None else stamp_ns,
                           source=f"kinect-sim/{self.backend}", robot_time_s=robot_time_s)
 

@@ -30,7 +30,9 @@ control streams have priority over it.
 Status counters: ``frames`` published, ``late`` (a frame overran its 1/rate slot), ``no_ground_truth``;
 with kinect-sim also, over the last 256 frames, ``state_age_us_p50/p99`` (the rendered state's
 capture stamp → render start: how old the newest ground truth was) and ``render_us_p50/p99``
-(render start → published: render, noise model, encoding, the Zenoh put; wall time).
+(render start → published: render, noise model, encoding, the Zenoh put; wall time) and its parts
+``cast_us`` (scene update + ideal depth), ``noise_us`` (the noise model), ``encode_us`` (the wire
+message) and ``put_us`` (the Zenoh put).
 """
 
 from __future__ import annotations
@@ -144,8 +146,9 @@ class CameraService(Service):
         kw = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
         self.sim = KinectSim(KinectSimConfig(**kw), self.ctx.robot_params())
         #: per frame: state_age = the rendered state's capture stamp → render start, render = render
-        #: start → published (render, noise, encoding, the Zenoh put)
-        self.latency = LatencyWindow(("state_age", "render"))
+        #: start → published (render, noise, encoding, the Zenoh put), and its parts: cast (scene
+        #: update + ideal depth), noise (the Kinect model), encode (the wire message), put (Zenoh)
+        self.latency = LatencyWindow(("state_age", "render", "cast", "noise", "encode", "put"))
         self._render_start_ns = 0
         self._gt: m.GroundTruth | None = None
         self._gt_lock = threading.Lock()
@@ -202,11 +205,15 @@ class CameraService(Service):
 
     # -- main loop -------------------------------------------------------------------------------
     def _publish(self, frame: DepthFrame) -> None:
-        self.pub.put(m.encode(frame_message(frame)))
+        t0 = time.monotonic_ns()
+        payload = m.encode(frame_message(frame))
+        t1 = time.monotonic_ns()
+        self.pub.put(payload)
         self.counters["frames"] += 1
         if self.driver == "kinect_sim":
             now = time.monotonic_ns()
-            self.latency.add(self._render_start_ns - frame.stamp_ns, now - self._render_start_ns)
+            self.latency.add(self._render_start_ns - frame.stamp_ns, now - self._render_start_ns,
+                             self.sim.last_cast_ns, self.sim.last_noise_ns, t1 - t0, now - t1)
 
     def extra_counters(self) -> dict[str, int]:
         return self.latency.counters() if hasattr(self, "latency") else {}

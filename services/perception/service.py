@@ -30,7 +30,8 @@ Other counters: ``frames`` (handed to the localiser), ``processed`` (located and
 last 256 located frames ``delivery_us_p50/p99`` (capture stamp → arrival here),
 ``locate_us_p50/p99`` (arrival → result, waiting for the main thread included) and its parts
 ``queue_us_p50/p99`` (arrival → the main thread takes the frame) and ``localise_us_p50/p99`` (the
-localiser's own time, :attr:`PerceptionResult.elapsed_ns`).
+localiser's own time, :attr:`PerceptionResult.elapsed_ns`); the same four over the last 256 frames
+that carried a contact as ``contact_<name>_us_p50/p99``.
 
 Configuration (``[services.perception.config]``): ``camera`` (the camera service name, default
 ``camera``), ``background_frames``, ``max_state_offset_s`` (frames with no robot state within this
@@ -113,6 +114,11 @@ class PerceptionCore:
         #: per located frame: delivery = capture → arrival, locate = arrival → result (waiting included),
         #: queue = arrival → taken by the main thread, localise = the localiser alone
         self.latency = LatencyWindow(("delivery", "locate", "queue", "localise"))
+        #: the same over the last 256 frames that carried a contact (the frames that cost the most:
+        #: clustering, the sphere fit, the surface point), counters ``contact_<name>_us_p50/p99``
+        self.latency_contact = LatencyWindow(
+            ("contact_delivery", "contact_locate", "contact_queue", "contact_localise")
+        )
         self.first_frame_ns = 0  # host monotonic time the first frame arrived (0 = none yet)
         self.first_located_ns = 0  # ... and the first one was located
         self.last_located_ns = 0
@@ -159,7 +165,10 @@ class PerceptionCore:
         self.last_located_ns = time.monotonic_ns()
         if not self.first_located_ns:
             self.first_located_ns = self.last_located_ns
-        self.latency.add(arrival - int(msg.stamp), self.last_located_ns - arrival, now - arrival, res.elapsed_ns)
+        spans = (arrival - int(msg.stamp), self.last_located_ns - arrival, now - arrival, res.elapsed_ns)
+        self.latency.add(*spans)
+        if res.contacts:
+            self.latency_contact.add(*spans)
         return m.ContactLocation(
             robot=self.robot,
             pub_seq=self._pub_seq - 1,
@@ -197,7 +206,8 @@ class PerceptionCore:
     def readiness_counters(self, timeout_ns: int) -> dict[str, int]:
         ready, _ = self.readiness(timeout_ns)
         after = (self.first_located_ns - self.first_frame_ns) // 1_000_000 if self.first_located_ns else -1
-        return {"ready": int(ready), "ready_after_ms": int(after), **self.latency.counters()}
+        return {"ready": int(ready), "ready_after_ms": int(after), **self.latency.counters(),
+                **self.latency_contact.counters()}
 
 
 class PerceptionService(Service):
