@@ -347,6 +347,14 @@ class DepthFrame(msgspec.Struct, kw_only=True):
         return np.frombuffer(self.depth, dtype="<u2").reshape(self.height, self.width)
 
 
+class DepthFrameView(DepthFrame, kw_only=True):
+    """A :class:`DepthFrame` whose ``depth`` is a view into the received payload (msgspec decodes
+    msgpack binary into a ``memoryview`` without copying it): what the recorder and perception
+    decode, so the 614 kB of a 640x480 frame are not copied once more into a ``bytes`` object."""
+
+    depth: Annotated[memoryview, msgspec.Meta(max_length=MAX_DEPTH_BYTES)] = memoryview(b"")
+
+
 class GroundTruthContact(msgspec.Struct, kw_only=True):
     link: Link
     point_link: Vec3  # [m] link frame
@@ -578,4 +586,5 @@ ALL_TYPES: tuple[type[msgspec.Struct], ...] = (
     GroundTruth,
     ServiceStatus,
 )
-WIRE_TYPE.update({RobotStateView: RobotState, StateEcho: RobotState, ContactEstimateView: ContactEstimate})
+WIRE_TYPE.update({RobotStateView: RobotState, StateEcho: RobotState, ContactEstimateView: ContactEstimate,
+                  DepthFrameView: DepthFrame})

@@ -144,7 +144,7 @@ def bench_localiser(params, n_cases: int, repeats: int) -> tuple[dict, dict]:
     core = PerceptionCore(params, "bench", background_frames=0)
     core.localizer = loc
     msgs = [(c, m.encode(frame_message(f))) for c, f in frames]
-    dec = m.Decoder(m.DepthFrame)
+    dec = m.Decoder(m.DepthFrameView)  # as the service decodes: the image a view into the payload
     for r in range(repeats):
         c, f = frames[r % len(frames)]
         t0, c0 = time.perf_counter_ns(), time.thread_time_ns()

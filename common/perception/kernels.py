@@ -17,6 +17,20 @@ import numpy as np
 from numba import njit
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _capsule_distance(
+    px: float, py: float, pz: float, cap_a: np.ndarray, cap_ab: np.ndarray, cap_ab_len2: np.ndarray,
+    cap_r: np.ndarray, c: int,
+) -> float:
+    """Signed distance [m] of the world point (px, py, pz) to the surface of capsule ``c``."""
+    ax, ay, az = px - cap_a[c, 0], py - cap_a[c, 1], pz - cap_a[c, 2]
+    bx, by, bz = cap_ab[c, 0], cap_ab[c, 1], cap_ab[c, 2]
+    t = (ax * bx + ay * by + az * bz) / cap_ab_len2[c]
+    t = min(max(t, 0.0), 1.0)
+    ex, ey, ez = ax - t * bx, ay - t * by, az - t * bz
+    return math.sqrt(ex * ex + ey * ey + ez * ez) - cap_r[c]
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def classify_pixels(
     depth: np.ndarray,
@@ -49,6 +63,12 @@ def classify_pixels(
     that capsule's index to ``human_idx`` / ``human_pts`` / ``human_dist`` / ``human_cap`` (each
     sized H·W; the first capsule of equal ones) and returns (foreground pixels inside the box,
     human candidates, robot pixels).
+
+    A robot pixel needs only one capsule within the margin: it is tested first against the
+    capsule of the previous robot pixel, and the scan over the capsules stops at the first one
+    within the margin (most foreground pixels are the robot's, so most cost one distance instead
+    of one per capsule). A human candidate's distances are all computed, in capsule order, as
+    before: its nearest capsule and distance are the same bit for bit.
     """
     h, w = depth.shape
     n_caps = cap_a.shape[0]
@@ -56,6 +76,7 @@ def classify_pixels(
     n_h = 0
     n_r = 0
     ox, oy, oz = origin[0], origin[1], origin[2]
+    hint = 0  # the capsule that took the last robot pixel: neighbouring pixels mostly lie on it too
     for v in range(h):
         for u in range(w):
             d = depth[v, u]
@@ -69,19 +90,22 @@ def classify_pixels(
             if px < lo[0] or px > hi[0] or py < lo[1] or py > hi[1] or pz < lo[2] or pz > hi[2]:
                 continue
             n_fg += 1
+            # the robot: any capsule within the margin (the hint first, then the others in order);
+            # a human candidate: none is, and every distance was computed in capsule order
+            robot = n_caps > 0 and _capsule_distance(px, py, pz, cap_a, cap_ab, cap_ab_len2, cap_r, hint) < margin
             best = math.inf
             best_c = 0
-            for c in range(n_caps):
-                ax, ay, az = px - cap_a[c, 0], py - cap_a[c, 1], pz - cap_a[c, 2]
-                bx, by, bz = cap_ab[c, 0], cap_ab[c, 1], cap_ab[c, 2]
-                t = (ax * bx + ay * by + az * bz) / cap_ab_len2[c]
-                t = min(max(t, 0.0), 1.0)
-                ex, ey, ez = ax - t * bx, ay - t * by, az - t * bz
-                dist = math.sqrt(ex * ex + ey * ey + ez * ez) - cap_r[c]
-                if dist < best:
-                    best = dist
-                    best_c = c
-            if best < margin:
+            if not robot:
+                for c in range(n_caps):
+                    dist = _capsule_distance(px, py, pz, cap_a, cap_ab, cap_ab_len2, cap_r, c)
+                    if dist < margin:
+                        robot = True
+                        hint = c
+                        break
+                    if dist < best:
+                        best = dist
+                        best_c = c
+            if robot:
                 robot_idx[n_r] = i
                 n_r += 1
             else:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import base64
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import msgspec
 import numpy as np
@@ -166,12 +166,8 @@ def camera_frame_id(camera_service: str) -> str:
     return f"{camera_service}_depth_optical"
 
 
-class DepthFrameView(m.DepthFrame, kw_only=True):
-    """A :class:`DepthFrame` whose ``depth`` is a view into the received payload (msgspec decodes
-    msgpack binary into a ``memoryview`` without copying it): what the recorder decodes, so the
-    614 kB of a 640x480 frame are copied once, into the chunk, instead of three times."""
-
-    depth: Annotated[memoryview, msgspec.Meta(max_length=m.MAX_DEPTH_BYTES)] = memoryview(b"")
+#: the depth frame with its image a view into the received payload (re-exported for the recorder)
+DepthFrameView = m.DepthFrameView
 
 
 def _raw_image_of(frame: m.DepthFrame, frame_id: str, wall_offset_ns: int) -> RawImage:

@@ -112,7 +112,9 @@ def cast_primitives(
     of its image bounding box: the box of its two end spheres' bounding cubes projected (exact
     for a perspective camera, since the projection of a convex hull is the hull of the
     projections; the cube makes it a little larger). A primitive reaching behind the camera plane
-    is cast over the whole image. Returns the number of pixels tested (for benchmarks).
+    is cast over the whole image. Within the box each row is cast only over the columns its
+    rays can meet the primitive in (:func:`_row_span`): a link seen obliquely covers a fraction of
+    its box. Returns the number of pixels tested (for benchmarks).
     """
     h, w = depth.shape
     tested = 0
@@ -136,8 +138,50 @@ def cast_primitives(
                         ylo, yhi = min(ylo, q), max(yhi, q)
             u0, u1 = _pixel_span(xlo, xhi, fx, cx, w)
             v0, v1 = _pixel_span(ylo, yhi, fy, cy, h)
-        tested += _cast_one(depth, ru, rv, p, u0, u1, v0, v1)
+            for v in range(v0, v1):  # each row over the columns its plane can meet the primitive in
+                ru0, ru1 = _row_span(p, rv[v], fx, cx, u0, u1)
+                tested += _cast_one(depth, ru, rv, p, ru0, ru1, v, v + 1)
+        else:
+            tested += _cast_one(depth, ru, rv, p, u0, u1, v0, v1)
     return tested
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _row_span(p: np.ndarray, rv: float, fx: float, cx: float, u0: int, u1: int) -> tuple[int, int]:
+    """[first, last + 1) columns within [u0, u1) whose rays in the image row of normalised
+    coordinate ``rv`` can meet primitive ``p`` (wholly in front of the camera); (u0, u0) if none.
+
+    Every ray of the row lies in the plane y = rv z, so it can only meet the part of the
+    primitive within r of that plane: the sub-segment whose points are within r of it (the
+    signed distance is linear along the segment), swollen by r. Its columns are bounded, like
+    the image box of :func:`cast_primitives`, by the corners of its end spheres' bounding cubes,
+    with the same one-pixel margin, so no pixel the primitive covers is left out.
+    """
+    ax, ay, az, bx, by, bz, r = p[0], p[1], p[2], p[3], p[4], p[5], p[6]
+    norm = math.sqrt(1.0 + rv * rv)
+    sa = (ay - rv * az) / norm  # signed distances of the end points to the row's plane [m]
+    sb = (by - rv * bz) / norm
+    lim = r * (1.0 + 1e-9) + 1e-9
+    ds = sb - sa
+    if abs(ds) < 1e-15:
+        if abs(sa) > lim:
+            return u0, u0
+        l0, l1 = 0.0, 1.0
+    else:
+        la, lb = (-lim - sa) / ds, (lim - sa) / ds
+        l0, l1 = max(min(la, lb), 0.0), min(max(la, lb), 1.0)
+        if l0 > l1:
+            return u0, u0
+    xlo, xhi = math.inf, -math.inf
+    for lam in (l0, l1):
+        ex, ez = ax + lam * (bx - ax), az + lam * (bz - az)
+        for sx in (-r, r):
+            for sz in (-r, r):
+                q = (ex + sx) / (ez + sz)
+                xlo, xhi = min(xlo, q), max(xhi, q)
+    c0 = max(math.floor(fx * xlo + cx) - 1, u0)
+    c1 = min(math.ceil(fx * xhi + cx) + 2, u1)
+    return (c0, c1) if c0 < c1 else (u0, u0)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

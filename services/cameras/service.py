@@ -57,15 +57,20 @@ DEFAULT_NICE = 3
 
 
 def frame_message(frame: DepthFrame) -> m.DepthFrame:
-    """The wire message of a depth frame (uint16 little-endian mm, row-major)."""
+    """The wire message of a depth frame (uint16 little-endian mm, row-major).
+
+    Its ``depth`` is a view on the frame's image when that is already contiguous little-endian
+    uint16 (what every source produces; msgpack encodes a view as the same bytes), else a copy.
+    """
     intr = frame.intrinsics
+    img = np.ascontiguousarray(frame.depth_mm, dtype="<u2")
     return m.DepthFrame(
         source=frame.source,
         seq=int(frame.seq),
         stamp=int(frame.stamp_ns),
         width=intr.width,
         height=intr.height,
-        depth=np.ascontiguousarray(frame.depth_mm, dtype="<u2").tobytes(),
+        depth=memoryview(img).cast("B"),  # type: ignore[arg-type]  # encoded like bytes
         fx=intr.fx,
         fy=intr.fy,
         cx=intr.cx,

@@ -232,7 +232,8 @@ class PerceptionService(Service):
         self.counters["dropped_frames"] = 0
         self.pub = self.publisher(self.topics.contacts)
         self.subscribe(self.topics.state, m.RobotState, self.core.on_state)
-        self.subscribe(self.topics.depth(str(cfg.get("camera", "camera"))), m.DepthFrame, self._on_depth)
+        # the image stays a view into the received payload (not copied into a bytes object)
+        self.subscribe(self.topics.depth(str(cfg.get("camera", "camera"))), m.DepthFrameView, self._on_depth)
 
     def _on_depth(self, msg: m.DepthFrame) -> None:
         with self._slot_lock:
