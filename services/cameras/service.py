@@ -3,13 +3,25 @@
 ``driver`` selects the source (``[services.camera.config]``):
 
 * ``kinect_sim`` — :class:`anycontact.services.cameras.kinect_sim.KinectSim` rendering the emulator's state:
-  it subscribes to ``sim/ground_truth`` (q and the hand/forearm poses) and renders the newest one
-  at ``rate_hz`` (30). The frame's capture stamp is the robot's measurement stamp of the rendered
-  state (looked up on ``robot/state`` by seq or FRI seq; the ground truth's own stamp otherwise),
-  so perception pairs the frame with exactly the configuration it shows. Each frame slot waits
-  for the next ground truth to arrive (at most ``fresh_state_wait_s``, default 1.2 robot periods)
-  and renders it at once: the frame shows a state a transport delay old, not up to a period older.
-  Settings: ``fresh_state_wait_s`` and any field of
+  it subscribes to ``sim/ground_truth`` (q and the hand/forearm poses) and ``robot/state`` and
+  renders at ``rate_hz`` (30). The frame's capture stamp is the robot's measurement stamp of the
+  rendered state, so perception pairs the frame with the configuration it shows. ``sync``:
+
+  - ``"state"`` (default): each frame slot waits for the next robot state (at most
+    ``fresh_state_wait_s``, default 1.2 robot periods) and renders the ground truth of that very
+    state (the one whose KRC time is the state's) at once, stamped with the state's measurement
+    stamp: the frame is taken when the robot measured what it shows. The emulator publishes a
+    state's ground truth right after the physics step that computed it, ~3.5 ms before it sends
+    that state's measurement (FRI period 5 ms), so it is already here. Falls back to the
+    ``"ground_truth"`` rule when it is not (counter ``unsynced``).
+  - ``"ground_truth"``: each frame slot waits for the next ground truth and renders it at once,
+    stamped with the measurement stamp of the robot state it is labelled with (looked up on
+    ``robot/state`` by seq or FRI seq; the ground truth's own stamp otherwise). The sim bridge
+    labels a ground truth with the FRI seq of the measurement before the one that carries it, so
+    such a frame shows the state one period after its stamp, rendered ~1.5-2 ms after that stamp
+    (once the control cycle it starts has computed the next state).
+
+  Settings: ``sync``, ``fresh_state_wait_s`` and any field of
   :class:`~anycontact.services.cameras.kinect_sim.KinectSimConfig` (``position``, ``lookat``, ``seed``,
   ``backend`` ...).
 * ``openni2`` — :class:`anycontact.services.cameras.openni.OpenNISource` (``lib_dir``, ``uri``, ``width``,
@@ -27,7 +39,8 @@ capture instant (a Kinect v1 delivers a frame some 30-60 ms after exposure; meas
 Frames never wait for anyone: a frame that cannot be sent is dropped by Zenoh (DROP), and the
 control streams have priority over it.
 
-Status counters: ``frames`` published, ``late`` (a frame overran its 1/rate slot), ``no_ground_truth``;
+Status counters: ``frames`` published, ``late`` (a frame overran its 1/rate slot), ``no_ground_truth``,
+``unsynced`` (kinect-sim, ``sync = "state"``: frames without the ground truth of the last robot state);
 with kinect-sim also, over the last 256 frames, ``state_age_us_p50/p99`` (the rendered state's
 capture stamp → render start: how old the newest ground truth was) and ``render_us_p50/p99``
 (render start → published: render, noise model, encoding, the Zenoh put; wall time) and its parts
@@ -37,10 +50,10 @@ message) and ``put_us`` (the Zenoh put).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import threading
 import time
-from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +66,8 @@ from anycontact.services.cameras.common import DepthFrame, LatencyWindow, look_a
 from anycontact.services.runtime import Service, ServiceContext, log
 
 DRIVERS = ("kinect_sim", "openni2", "realsense", "replay")
+#: kinect-sim's ``sync`` settings (see the module docstring)
+SYNC_MODES = ("state", "ground_truth")
 DEFAULT_NICE = 3
 
 
@@ -100,8 +115,8 @@ class _RecentStamps:
 
     def __init__(self, size: int = 2000) -> None:
         self.size = size
-        self.by_seq: OrderedDict[int, int] = OrderedDict()
-        self.by_fri: OrderedDict[int, int] = OrderedDict()
+        self.by_seq: collections.OrderedDict[int, int] = collections.OrderedDict()
+        self.by_fri: collections.OrderedDict[int, int] = collections.OrderedDict()
         self.lock = threading.Lock()
 
     def add(self, seq: int, fri_seq: int, stamp: int) -> None:
@@ -119,6 +134,55 @@ class _RecentStamps:
             if fri_seq and fri_seq in self.by_fri:
                 return self.by_fri[fri_seq]
         return None
+
+
+class FrameSync:
+    """Which ground truth kinect-sim renders next and its capture stamp (see ``sync`` in the module
+    docstring); fed from the Zenoh callbacks, read by the render loop (thread-safe)."""
+
+    def __init__(self, sync: str = "state", period_s: float = 0.005) -> None:
+        if sync not in SYNC_MODES:
+            raise ValueError(f"unknown kinect_sim sync {sync!r}; one of {SYNC_MODES}")
+        self.sync = sync
+        self.tol_s = 0.25 * period_s  # a ground truth and a robot state of one instant: KRC times this close [s]
+        self._lock = threading.Lock()
+        self._gt: m.GroundTruth | None = None
+        self._recent: collections.deque[m.GroundTruth] = collections.deque(maxlen=8)  # newest last
+        self._state: tuple[float, int] | None = None  # the last robot state: KRC time [s], stamp [ns]
+        self._stamps = _RecentStamps()
+        self.unsynced = 0  # ``sync = "state"`` picks without the last state's ground truth
+
+    def on_state(self, st: m.RobotState) -> None:
+        stamp = int(st.stamps.meas_recv or st.stamps.state_pub)
+        self._stamps.add(int(st.seq), int(st.fri_seq), stamp)
+        with self._lock:
+            self._state = (float(st.krc_time), stamp)
+
+    def on_ground_truth(self, gt: m.GroundTruth) -> None:
+        with self._lock:
+            self._gt = gt
+            self._recent.append(gt)
+
+    def pick(self) -> tuple[m.GroundTruth, int] | None:
+        """The ground truth to render and its capture stamp [ns], or None (no ground truth yet).
+
+        ``"state"``: the ground truth of the robot state that arrived last (the same KRC time,
+        within a quarter period), stamped with that state's measurement stamp. Otherwise, and when
+        that state's ground truth is not here (counted in ``unsynced``): the newest ground truth,
+        stamped with the measurement stamp of the robot state it is labelled with when known, else
+        its own stamp.
+        """
+        with self._lock:
+            gt, state = self._gt, self._state
+            if self.sync == "state" and state is not None:
+                for g in reversed(self._recent):
+                    if abs(float(g.time) - state[0]) <= self.tol_s:
+                        return g, state[1]
+        if gt is None:
+            return None
+        if self.sync == "state":
+            self.unsynced += 1
+        return gt, self._stamps.lookup(int(gt.seq), int(gt.fri_seq)) or int(gt.stamp)
 
 
 class CameraService(Service):
@@ -141,9 +205,11 @@ class CameraService(Service):
     def _setup_kinect_sim(self, cfg: dict[str, Any]) -> None:
         from anycontact.services.cameras.kinect_sim import KinectSim, KinectSimConfig
 
-        #: at each frame slot, wait up to this long for the next ground truth, so the frame shows a
-        #: state that has just arrived rather than one up to a robot period old
+        #: at each frame slot, wait up to this long for the next robot state (``sync = "state"``) or
+        #: ground truth (``"ground_truth"``), so the frame shows a state that has just arrived
         self.fresh_state_wait_s = float(cfg.pop("fresh_state_wait_s", 1.2 * self.ctx.period_s))
+        self.sync = str(cfg.pop("sync", "state"))
+        self._period_s = float(self.ctx.period_s)
         names = {f.name for f in dataclasses.fields(KinectSimConfig)}
         unknown = set(cfg) - names
         if unknown:
@@ -155,28 +221,28 @@ class CameraService(Service):
         #: update + ideal depth), noise (the Kinect model), encode (the wire message), put (Zenoh)
         self.latency = LatencyWindow(("state_age", "render", "cast", "noise", "encode", "put"))
         self._render_start_ns = 0
-        self._gt: m.GroundTruth | None = None
-        self._gt_lock = threading.Lock()
+        self._frames = FrameSync(self.sync, self._period_s)
         self._gt_arrived = threading.Event()
-        self._stamps = _RecentStamps()
+        self._state_arrived = threading.Event()
+        self.counters["unsynced"] = 0
         self.subscribe(self.topics.state, m.RobotState, self._on_state)
         self.subscribe(self.topics.ground_truth, m.GroundTruth, self._on_ground_truth)
 
     def _on_state(self, st: m.RobotState) -> None:
-        self._stamps.add(int(st.seq), int(st.fri_seq), int(st.stamps.meas_recv or st.stamps.state_pub))
+        self._frames.on_state(st)
+        self._state_arrived.set()
 
     def _on_ground_truth(self, gt: m.GroundTruth) -> None:
-        with self._gt_lock:
-            self._gt = gt
+        self._frames.on_ground_truth(gt)
         self._gt_arrived.set()
 
     def _render_latest(self) -> DepthFrame | None:
-        with self._gt_lock:
-            gt = self._gt
-        if gt is None:
+        found = self._frames.pick()
+        self.counters["unsynced"] = self._frames.unsynced
+        if found is None:
             self.counters["no_ground_truth"] += 1
             return None
-        stamp = self._stamps.lookup(int(gt.seq), int(gt.fri_seq)) or int(gt.stamp)
+        gt, stamp = found
         self._render_start_ns = time.monotonic_ns()
         return self.sim.render(
             np.asarray(gt.q, float),
@@ -233,11 +299,12 @@ class CameraService(Service):
             return
         period = 1.0 / float(self.sim.cfg.rate_hz)
         next_t = time.monotonic()
+        arrived = self._state_arrived if self.sync == "state" else self._gt_arrived
         while not self.stop.is_set():
             next_t += period
-            self._gt_arrived.clear()
+            arrived.clear()
             if self.fresh_state_wait_s > 0:
-                self._gt_arrived.wait(self.fresh_state_wait_s)  # times out when the simulator is paused
+                arrived.wait(self.fresh_state_wait_s)  # times out when the simulator is paused
             frame = self._render_latest()
             if frame is not None:
                 self._publish(frame)
