@@ -132,3 +132,35 @@ def test_bad_frames(sim, localizer) -> None:
     assert res.contacts == [] and res.n_foreground == 0
     with pytest.raises(ValueError):
         localizer.process(np.zeros((10, 10), np.uint16), Q_HOME)
+
+
+def test_per_pixel_pass_matches_the_array_self_filter(params, sim, localizer) -> None:
+    """classify_pixels (robot pixels stop at the first capsule within the margin) against the
+    array version of steps 1-4: the same robot pixels, and for every human candidate the same
+    nearest capsule and distance as the (N, C) distance matrix gives."""
+    rng = np.random.default_rng(5)
+    surface = RobotSurface(params)
+    cases = ev.sample_cases(surface, rng, 6, Q_HOME, np.array(CAM.position), accept=ev.hand_in_view(sim))
+    loc, cfg = localizer, localizer.cfg
+    for case in cases:
+        depth = sim.render(case.q, case.placement.hand, case.placement.forearm).depth_mm
+        small = loc.subsample(depth)
+        res = loc.process(depth, case.q)
+        flat = small.ravel().astype(np.float64)
+        fg = np.flatnonzero((flat > 0) & (small.ravel() < loc.background.threshold_mm.ravel()))
+        pts = loc._origin + (flat[fg] * 1e-3)[:, None] * loc._rays_world[fg]
+        inside = np.all((pts >= loc._lo) & (pts <= loc._hi), axis=1)
+        fg, pts = fg[inside], pts[inside]
+        d = surface_at(surface, case.q).distances(pts)
+        robot = d.min(axis=1) < cfg.robot_margin_m
+        assert res.n_foreground == len(fg)
+        np.testing.assert_array_equal(res.robot_pixels, fg[robot])
+        n_h = res.n_human
+        np.testing.assert_array_equal(loc._human_idx[:n_h], fg[~robot])
+        np.testing.assert_allclose(loc._human_dist[:n_h], d[~robot].min(axis=1), atol=1e-9)
+        np.testing.assert_array_equal(loc._human_cap[:n_h], d[~robot].argmin(axis=1))
+
+
+def surface_at(surface: RobotSurface, q: np.ndarray) -> RobotSurface:
+    surface.update(q)
+    return surface
