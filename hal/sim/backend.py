@@ -21,6 +21,7 @@ integer channel (:class:`anycontact.hal.krl_channel.KrlRequester`), stamped into
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 
@@ -30,6 +31,7 @@ from anycontact.common import rt
 from anycontact.common.robot_params import RobotParams
 from anycontact.hal.interface import Command, Measurement, RobotBackend, Strategy
 from anycontact.hal.krl_channel import MODE_COMMAND, MODE_MONITOR, KrlRequester
+from anycontact.hal.sim.command_period import copy_stamped_at, message_table
 from anycontact.hal.sim.emulator import EmulatorConfig, GroundTruth, LwrEmulator
 from anycontact.hal.sim.scenario_clock import ScenarioClock
 
@@ -38,9 +40,10 @@ PACINGS = ("lockstep", "realtime")
 SCENARIO_STARTS = ("immediate", "on_request")
 #: busy-wait the last 50 µs before a deadline; the thread's timer slack is 1 µs in real-time pacing,
 #: so the sleep before wakes up within tens of µs (a longer spin only burns CPU every period)
-SPIN_NS = 50_000
+SPIN_NS = 20_000
 TIMER_SLACK_NS = 1_000
 TIMING_RING = 1 << 16
+TIMING_MASK = TIMING_RING - 1
 
 
 class SimBackend(RobotBackend):
@@ -71,12 +74,15 @@ class SimBackend(RobotBackend):
             self.config = dataclasses.replace(self.config, scenario=None)
         self.scenario_clock: ScenarioClock | None = None
         self.pacing = pacing
+        self._realtime = pacing == "realtime"
         self.answer_latency_s = float(answer_latency_s)
         self._params = params
         self.emulator: LwrEmulator | None = None
         self.requester = KrlRequester()
         self._out = Measurement()
         self._answer = Command()
+        self._answer_tab = message_table(self._answer).table
+        self._src: tuple | None = None  # the last sender's arrays and their table (_source_table)
         self._has_answer = False
         self._answer_latency: float | None = None
         self._send_seq = 0
@@ -84,6 +90,7 @@ class SimBackend(RobotBackend):
         self._delivered = False  # the current measurement was handed to the caller
         self._stepped = False  # realtime: the current period's physics is done
         self._period_ns = round(self.config.period_s * 1e9)
+        self._period_s = self.config.period_s
         self._t0_ns = 0
         self._k = 0  # index of the measurement currently out
         self._released_ns = 0
@@ -121,6 +128,8 @@ class SimBackend(RobotBackend):
             self.emulator.reset()
         if self.pacing == "realtime":
             self.emulator.double_buffer_measurements()
+        spare = message_table(Command()).table  # load the answer's compiled copy before the first period
+        copy_stamped_at(spare, spare, 0, 0, 0)
         self.requester = KrlRequester()
         self._has_answer = False
         self._delivered = False
@@ -138,14 +147,14 @@ class SimBackend(RobotBackend):
         self._open = False
 
     def receive(self, timeout_s: float) -> Measurement | None:
-        if not self._open or self.emulator is None:
+        if not self._open:
             return None
-        if self.pacing == "lockstep":
-            if self._delivered:
-                self._step_with_answer()
-            self._deliver(time.monotonic_ns())
-            return self._out
-        return self._receive_realtime(timeout_s)
+        if self._realtime:
+            return self._receive_realtime(timeout_s)
+        if self._delivered:
+            self._step_with_answer()
+        self._deliver(time.monotonic_ns())
+        return self._out
 
     @property
     def send_is_cheap(self) -> bool:
@@ -153,26 +162,44 @@ class SimBackend(RobotBackend):
         return self.pacing == "lockstep"
 
     def send(self, command: Command) -> None:
-        if not self._open or self.emulator is None:
+        if not self._open:
             return
         if self._has_answer:
             self._faults["duplicate_sends"] += 1
             return
         now = time.monotonic_ns()
         a = self._answer
-        a.copy_from(command)
-        self.requester.stamp(a.krl.int)
-        self._send_seq = (self._send_seq + 1) & 0xFFFF
-        a.send_seq = self._send_seq
+        krl = command.krl
+        src = self._src
+        if src is None or command.floats is not src[0] or krl.int is not src[1] or krl.real is not src[2]:
+            src = self._src = self._source_table(command)
+        r = self.requester
+        if src[3] is not None:  # Command.copy_from and stamp in one compiled call (the scalars below)
+            copy_stamped_at(src[3], self._answer_tab, r.strategy, r.mode, r.counter)
+            a.krl.bool_bits = krl.bool_bits
+            a.flags = command.flags
+        else:
+            a.copy_from(command)
+            r.stamp(a.krl.int)
+        self._send_seq = seq = (self._send_seq + 1) & 0xFFFF
+        a.send_seq = seq
         a.refl_seq = self._out.send_seq
         self._has_answer = True
-        if self.pacing == "lockstep":
+        if not self._realtime:
             self._answer_latency = self.answer_latency_s
-        else:
-            self._answer_latency = (now - self._released_ns) * 1e-9
-            if self._answer_latency > self.config.period_s:
-                self._faults["late_answers"] += 1
-            self._step_with_answer()  # compute the period now; released at the deadline
+            return
+        self._answer_latency = latency = (now - self._released_ns) * 1e-9
+        if latency > self._period_s:
+            self._faults["late_answers"] += 1
+        # compute the period now (released at the deadline): _step_with_answer, inline
+        if self._stepped:
+            return
+        clock = self.scenario_clock
+        if clock is not None and clock.pending:
+            clock.on_period()  # a requested start is installed between two periods
+        self.emulator.step(a, latency)
+        self._has_answer = False
+        self._stepped = True
 
     def request_command_mode(self, strategy: Strategy) -> None:
         self.requester.request(MODE_COMMAND, int(strategy))
@@ -199,8 +226,9 @@ class SimBackend(RobotBackend):
         if self._stepped:
             return
         emu = self.emulator
-        if self.scenario_clock is not None:
-            self.scenario_clock.on_period()  # a requested start is installed between two periods
+        clock = self.scenario_clock
+        if clock is not None and clock.pending:
+            clock.on_period()  # a requested start is installed between two periods
         if self._has_answer:
             emu.step(self._answer, self._answer_latency)
         else:
@@ -208,6 +236,17 @@ class SimBackend(RobotBackend):
             emu.step(None, None)
         self._has_answer = False
         self._stepped = True
+
+    def _source_table(self, command: Command) -> tuple:
+        """``command``'s arrays and their address table (:func:`~anycontact.hal.sim.command_period.message_table`),
+        None when they are not the interface's (then :meth:`send` copies with ``Command.copy_from``)."""
+        a = self._answer
+        tab = None
+        if (command.floats.shape == a.floats.shape and command.krl.int.shape == a.krl.int.shape
+                and command.krl.real.shape == a.krl.real.shape):  # fmt: skip
+            with contextlib.suppress(ValueError):
+                tab = message_table(command).table
+        return command.floats, command.krl.int, command.krl.real, tab
 
     def _deliver(self, now_ns: int) -> None:
         # lock-step: the emulator only overwrites its measurement in the next receive(); realtime
@@ -221,33 +260,51 @@ class SimBackend(RobotBackend):
         self._k += 1
 
     def _receive_realtime(self, timeout_s: float) -> Measurement | None:
+        # one Python call per period: the step (when the remote did not answer), the skips, the wait
+        # and the release are inline (after the sleep every call costs several times its warm cost)
         now = time.monotonic_ns()
         if not self._delivered:  # MSR_0 goes out at open
             self._deliver(now)
             return self._out
-        deadline = self._t0_ns + self._k * self._period_ns
+        period_ns = self._period_ns
+        deadline = self._t0_ns + self._k * period_ns
         if deadline - now > timeout_s * 1e9:
             time.sleep(max(timeout_s, 0.0))
             return None
-        # the period's physics, if the remote did not answer (yet)
-        self._step_with_answer()
+        if not self._stepped:  # the period's physics, if the remote did not answer (yet)
+            self._step_with_answer()
+            now = time.monotonic_ns()
         # a caller that fell behind by whole periods: those measurements went out unanswered
-        now = time.monotonic_ns()
-        while now - deadline >= self._period_ns:
+        while now - deadline >= period_ns:
             self._faults["skipped_periods"] += 1
             self._k += 1
-            deadline += self._period_ns
+            deadline += period_ns
             self._stepped = False
             self._step_with_answer()
-        self._sleep_until(deadline)
+            now = time.monotonic_ns()
+        # sleep to SPIN_NS before the deadline, spin the rest (_sleep_until, inline)
+        rest = deadline - now
+        if rest > SPIN_NS:
+            time.sleep((rest - SPIN_NS) * 1e-9)
         released = time.monotonic_ns()
-        self.lateness_ns[self.n_released % TIMING_RING] = released - deadline
-        self.n_released += 1
-        self._deliver(released)
-        return self._out
+        while released < deadline:
+            released = time.monotonic_ns()
+        n = self.n_released
+        self.lateness_ns[n & TIMING_MASK] = released - deadline
+        self.n_released = n + 1
+        # _deliver, inline
+        self._out = out = self.emulator.measurement
+        out.recv_ns = released
+        self._released_ns = released
+        self._delivered = True
+        self._stepped = False
+        self._k += 1
+        return out
 
     @staticmethod
     def _sleep_until(deadline_ns: int) -> None:
+        """Sleep to ``SPIN_NS`` before ``deadline_ns`` (monotonic), then spin to it (what a real-time
+        release waits; inline in :meth:`_receive_realtime`)."""
         rest = deadline_ns - time.monotonic_ns()
         if rest > SPIN_NS:
             time.sleep((rest - SPIN_NS) * 1e-9)

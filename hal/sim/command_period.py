@@ -36,7 +36,15 @@ import numpy as np
 from anycontact.common import array_table as at
 from anycontact.common.array_table import AddressTable
 from anycontact.hal.interface import Command, Measurement
-from anycontact.hal.krl_channel import ACT_COUNTER, ACT_ERROR, ACT_PHASE, ACT_STRATEGY, REQ_COUNTER
+from anycontact.hal.krl_channel import (
+    ACT_COUNTER,
+    ACT_ERROR,
+    ACT_PHASE,
+    ACT_STRATEGY,
+    REQ_COUNTER,
+    REQ_MODE,
+    REQ_STRATEGY,
+)
 from anycontact.hal.sim.command_check import joint_command_in_range_at
 from anycontact.hal.sim.fri_timing import I_QUALITY, record_packet, statistics_view
 from anycontact.hal.sim.human import PLACED_NOTHING, place_touching_at
@@ -115,6 +123,25 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
     out[ACT_STRATEGY], out[ACT_PHASE], out[ACT_ERROR] = act_strategy, ci[CI_PHASE], act_error
     out[ACT_COUNTER] = ack_counter
     return DONE, moved, statistics_view(fri_f, fri_i, window)
+
+
+@nb.njit(cache=True)
+def copy_stamped_at(src, dst, strategy, mode, counter):
+    """A command's arrays into another's (``src`` → ``dst``, tables of :data:`MESSAGE_LAYOUT`: float block,
+    KRL ints, KRL reals), then the KRL request (``strategy``, ``mode``, ``counter``:
+    :meth:`~anycontact.hal.krl_channel.KrlRequester.stamp`) into the copy's KRL ints. What
+    ``Command.copy_from`` and ``stamp`` do to the arrays, in one call instead of six numpy operations
+    (the scalar fields stay Python's): the in-process backend's answer, every period."""
+    d, s = at.f64_1d(dst, 0), at.f64_1d(src, 0)
+    for i in range(d.shape[0]):
+        d[i] = s[i]
+    d_int, s_int = at.i32_1d(dst, 1), at.i32_1d(src, 1)
+    for i in range(d_int.shape[0]):
+        d_int[i] = s_int[i]
+    d_int[REQ_STRATEGY], d_int[REQ_MODE], d_int[REQ_COUNTER] = strategy, mode, counter
+    d_real, s_real = at.f64_1d(dst, 2), at.f64_1d(src, 2)
+    for i in range(d_real.shape[0]):
+        d_real[i] = s_real[i]
 
 
 def main_table(arrays: tuple[np.ndarray, ...]) -> AddressTable:

@@ -612,6 +612,8 @@ def compile_kernels() -> None:
         emu.checker.check(cmd, strategy, emu.setpoints.q_target, emu.setpoints.cart_target)
         # the command path's own kernels (joint_command_targets -> joint_targets, the Cartesian law)
         emu.setpoints.from_command(cmd, strategy, np.ones(emu.n), q_msr)
+    tab = cp.message_table(cmd).table  # the in-process backend's answer copy
+    cp.copy_stamped_at(tab, tab, 0, 0, 0)
     _KERNELS_LOADED = True
 
 

@@ -72,6 +72,9 @@ class ScenarioClock:
         self.running = immediate if held is None else None  # the scenario (its own times) that runs
         self._requested = threading.Event()
         self._done = threading.Event()
+        #: a start was requested and not installed yet: a plain attribute the link thread reads every
+        #: period before it calls :meth:`on_period` (which decides; this is only a cheaper first test)
+        self.pending = False
         self._error = ""
         self._lock = threading.Lock()
 
@@ -91,6 +94,7 @@ class ScenarioClock:
         else:
             self.t0, self.running = t0, self.held
         self._done.set()
+        self.pending = False
 
     # -- Zenoh thread ------------------------------------------------------------------------
     def status(self) -> dict[str, Any]:
@@ -114,9 +118,11 @@ class ScenarioClock:
                 return {"ok": False, "error": "this emulator has no scenario"}
             self._error = ""
             self._done.clear()
+            self.pending = True  # before the event: on_period's clearing it then always comes after
             self._requested.set()
             if not self._done.wait(wait_s):
                 self._requested.clear()
+                self.pending = False
                 return {"ok": False, "error": f"the emulator ran no period in {wait_s:g} s (is the robot connected?)"}
             if self._error:
                 return {"ok": False, "error": self._error}
