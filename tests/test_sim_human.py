@@ -312,3 +312,42 @@ def test_compiled_approach_placement_equals_the_python_geometry(params):
         approach_touch(arm.data.xmat, arm.data.xpos, body, hu._approach_constants(spec), spec.direction, got)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert min(kinds.values()) > 20, kinds
+
+
+def test_a_still_hand_is_not_placed_again_and_nothing_changes(params):
+    """Parked before the first push and withdrawn between pushes, the hand's placement is skipped
+    (VirtualHuman._still): the hand, the forearm, the mocap bodies and the arm's trajectory stay
+    bit-identical to a run that places the hand every period, and the skip does happen."""
+    contacts = [
+        {"link": link, "t_start": t, "direction": d, "force": 15.0, "ramp_s": 0.1, "hold_s": 0.2, "release_s": 0.1,
+         "approach_s": 0.3}
+        for link, t, d in ((5, 0.5, [0, -1, 0]), (6, 1.6, [1, 0, 0]))
+    ]  # fmt: skip
+    sc = Scenario.from_dict({"name": "t", "contact": contacts})
+    runs = []
+    for every_period in (False, True):
+        emu = LwrEmulator(EmulatorConfig(), params)
+        emu.set_scenario(sc)
+        calls = {"n": 0}
+        place = emu.human._set_mocap
+
+        def counted(*a, _place=place, _calls=calls):
+            _calls["n"] += 1
+            return _place(*a)
+
+        emu.human._set_mocap = counted
+        trace, skipped = [], 0
+        for _ in range(round(2.6 / T)):
+            still = emu.human._still
+            if every_period:
+                emu.human._still = None  # what the code did before the skip: place every period
+            emu.step(None, None)
+            skipped += still is not None and not every_period
+            d = emu.arm.data
+            trace.append(np.r_[emu.human.hand_pos, emu.human.forearm_pos, emu.human.forearm_quat,
+                               d.mocap_pos.ravel(), d.mocap_quat.ravel(), d.qpos, d.qvel])  # fmt: skip
+        runs.append((np.array(trace), skipped, calls["n"]))
+    (a, skipped, parked_calls), (b, _, parked_calls_every) = runs
+    np.testing.assert_array_equal(a, b)
+    assert skipped > 100  # parked 0-0.2 s, withdrawn and still 1.2-1.3 s and 2.3-2.6 s
+    assert parked_calls == 2 and parked_calls_every > 30  # parked: placed once, checked once, then skipped

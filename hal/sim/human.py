@@ -600,6 +600,10 @@ class ActiveContact:
         self.body = -1  # the link's MuJoCo body id (set with visual_table)
 
 
+#: :attr:`VirtualHuman._still` for the hand parked where it is (no contact touched since the reset)
+_STILL_PARKED = -1.0
+
+
 class VirtualHuman:
     """Applies a scenario's contact forces to an :class:`~anycontact.hal.sim.physics.ElasticArm`.
 
@@ -633,6 +637,11 @@ class VirtualHuman:
         # what the mocap bodies show now: hand centre, direction [m, unit]; NaN = nothing placed yet
         self._placed = np.full(PLACED_SIZE, np.nan)
         self._last_dir_source: np.ndarray | None = None  # the array _last_visual_dir was copied from
+        #: the hand's last placement while nobody is near changed nothing: the hand gap [m] it was
+        #: placed at behind the last touch (withdrawn), or _STILL_PARKED (parked where it was); the
+        #: same placement again would change nothing either (no other placement ran since: each
+        #: clears it), so :meth:`_place_visuals` skips its compiled call. None: not known
+        self._still: float | None = None
         # views on MjData's arrays, taken once (each attribute access builds a new numpy view)
         self._xmat, self._mocap_pos, self._mocap_quat = arm.data.xmat, arm.data.mocap_pos, arm.data.mocap_quat
         self._xpos = arm.data.xpos
@@ -662,6 +671,7 @@ class VirtualHuman:
         self._next = 0
         self._last_visual_hand = None
         self._placed[:] = np.nan
+        self._still = None
         self._last_dir_source = None
         self._approach_geo.clear()
         self.geometry_problems = []
@@ -731,6 +741,8 @@ class VirtualHuman:
                 active = self.active = [a for a in active if t <= a.until]
                 break
         if self.visual:
+            if active:
+                self._still = None  # a contact's placement follows (deferred or not)
             tab = active[0].visual_table if active else None
             if tab is None:
                 self._place_visuals(t)
@@ -763,6 +775,8 @@ class VirtualHuman:
         contacts = self.scenario.contacts
         nxt = contacts[self._next] if self._next < len(contacts) else None
         if nxt is not None and t >= nxt.t_start - nxt.approach_s:
+            self._still = None  # the hand follows the link: it moves every period
+            withdrawn = False
             if self._last_visual_hand is None:
                 self._last_visual_hand = np.zeros(3)
             touch, d = self._last_visual_hand, nxt.direction
@@ -776,10 +790,15 @@ class VirtualHuman:
             last = contacts[self._next - 1] if self._next > 0 else None
             frac = (t - last.t_end) / last.approach_s if last is not None and last.approach_s > 0 else 1.0
             gap = PARK_DISTANCE * min(max(frac, 0.0), 1.0)
+            if self._still == gap:  # withdrawn and placed at this gap already: nothing would move
+                return
+            withdrawn = True
         else:
             touch, d, gap = None, None, PARK_DISTANCE
         if touch is None:
-            self._set_mocap(self.hand_pos, self._parked_dir)
+            if self._still != _STILL_PARKED:
+                still = self._set_mocap(self.hand_pos, self._parked_dir) == PLACED_NOTHING
+                self._still = _STILL_PARKED if still else None
             return
         if self._last_visual_hand is None:
             self._last_visual_hand = np.zeros(3)
@@ -792,6 +811,8 @@ class VirtualHuman:
                                   self.hand_pos, self.forearm_pos)  # fmt: skip
         if moved == PLACED_NEW_DIRECTION:
             self._orient(d)
+        # withdrawn (not approaching): the same gap next period changes nothing if this one changed nothing
+        self._still = gap if withdrawn and moved == PLACED_NOTHING else None
 
     def _approach_constants(self, spec: ContactSpec) -> np.ndarray:
         """:func:`approach_touch`'s constants for ``spec`` (:data:`AP_SIZE`), built on its first approach
@@ -837,12 +858,14 @@ class VirtualHuman:
                                        "f" * len(TOUCHING_ARRAYS))  # fmt: skip
         a.visual_table = a.visual_arrays.table
 
-    def _set_mocap(self, hand: np.ndarray, d: np.ndarray) -> None:
-        """Place the hand centre at ``hand`` and the forearm behind it along −``d`` (skipped when nothing moved)."""
+    def _set_mocap(self, hand: np.ndarray, d: np.ndarray) -> int:
+        """Place the hand centre at ``hand`` and the forearm behind it along −``d`` (skipped when nothing
+        moved); what :func:`place_hand` returned."""
         moved = place_hand(hand[0], hand[1], hand[2], d, self._placed, self._mocap_pos, self._hand_mocap,
                            self._forearm_mocap, self.hand_pos, self.forearm_pos)  # fmt: skip
         if moved == PLACED_NEW_DIRECTION:
             self._orient(d)
+        return moved
 
     def _orient(self, d: np.ndarray) -> None:
         """The forearm's orientation for a new direction ``d`` (the hand's never changes); a reset
