@@ -23,8 +23,12 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   about 2x). Every µs of per-period work costs 2-4 µs here, so the lever is less work per period,
   above all fewer Python-level calls (each numpy call or Python method costs ~15-30 µs right after a
   sleep however little it computes). The figure also counts the sleep itself (the clock_nanosleep
-  call, absolute deadline, ~30-35 µs of kernel CPU per period on these VMs) and the spin of the last
-  ``SPIN_NS`` before the deadline (p50 ~7-9 µs: the wake-up is usually late by most of it). Spinning
+  call, absolute deadline, ~20-35 µs of kernel CPU per period on these VMs) and the spin of the last
+  ``SPIN_NS`` = 20 µs before the deadline. The sleep wakes up ~20-30 µs after the time asked for
+  (SCHED_FIFO, timer slack 1 µs), so the former 50 µs spun ~25 µs every period (mean, per-part
+  breakdown, load 2): on alternate periods of one run (50 / 20 / 0 µs, host 0.23 s, load 0.9)
+  135-151 / 107-132 / 106-131 µs p50 per period, release lateness p99 21-33 / 51-68 / 72-82 µs (the
+  target is 200). Spinning
   longer before the work (50 µs to 1 ms, measured) does not lower the work's post-wake cost: a
   compute-only loop is only ~20 % slower after a sleep, so it is the caches, not the clock.
   The ``floor`` printed with it is the same pacing with no work at all (sleep to each absolute
@@ -54,6 +58,23 @@ Figures (printed, and written as JSON to ``.bench/emulator.json`` or ``--out``):
   statistics compiled on their own (``FriLinkStatistics.record``: one call and ``adopt``) cost ~7 µs
   more after a sleep than the old Python code (31 against 24 µs), which the UDP KRC's
   ``record_answer`` pays; inside the period's call only ``adopt`` is left (~5 µs).
+  Outside that compiled call a real-time period spent (per-part breakdown by wrappers, SCHED_FIFO,
+  load 2, means; each wrapper adds ~2-3 µs): the answer's copy and stamp 14 + 2 µs (six numpy
+  operations), the rest of ``send`` ~10, the emulator's Python around its call ~25 (the virtual
+  human's update 7-9, the FRI statistics' ``adopt``, the measurement's scalar fields), ``receive``
+  60 (the sleep 19, the spin 24, the release's bookkeeping ~15), the trivial remote's ``np.add`` ~9;
+  the compiled call itself 73 (38 warm). Now the answer is copied and stamped by one compiled call
+  (``command_period.copy_stamped_at``: 12-27 µs less p50 on alternate pairs of periods, load
+  1.9-2.4), ``receive`` is one Python call with the wait and the release inline, the spin is 20 µs,
+  and a virtual hand that stays still is not placed again (periods without a contact 5-20 µs less).
+  On alternate pairs of periods of one run against the former backend (spin 50 µs, Python copy;
+  host 0.25 s, load 3.2-3.7): 190 / 142 / 204 -> 146 / 112 / 159 µs p50; against the former backend
+  and virtual human together (host 0.25-0.43 s, load 1.8-1.9): 198 / 242 / 227 / 241 -> 155 / 196 /
+  182 / 203 µs p50, release lateness p99 19-53 -> 27-91 µs. Whole bench runs alternated with the
+  former code (host 0.23-0.29 s): load 3.9-4.8 (two busy loops and a full sim stack beside)
+  208 / 205 / 223 against 170 / 272 / 167 µs p50 (the 272: a run with 4 skipped periods and release
+  lateness p99 1.9 ms, the host stalled it), load 1.7-2.0 153 / 191 / 166 against 179 / 123 / 139 µs;
+  the floor 47-56 -> 23-31 µs.
 * ``profile`` — the emulator's CPU per period split into its parts (5 ms lock-step, command mode,
   pushes), and the same for ``--reference`` runs of the reference integrator when asked for.
 """
