@@ -60,3 +60,33 @@ def test_ground_truth_sync_stamps_by_the_label() -> None:
 def test_unknown_sync_is_refused() -> None:
     with pytest.raises(ValueError, match="sync"):
         FrameSync("nearest", T)
+
+
+def test_a_ground_truth_is_never_picked_twice() -> None:
+    # sim-inproc's end: the robot service (which publishes the ground truth there) has stopped, so
+    # neither a new state nor a new ground truth arrives; the last frame's state again, with its
+    # old capture stamp, would only be an ever older duplicate
+    sync = FrameSync("state", T)
+    sync.on_state(_state(10, 11, 50_000))
+    sync.on_ground_truth(_gt(10, 10))
+    gt, stamp = sync.pick()
+    assert gt.time == pytest.approx(10 * T) and stamp == 50_000
+    assert sync.pick() is None and sync.pick() is None
+    assert sync.repeated == 2 and sync.unsynced == 0 and sync.has_ground_truth
+    sync.on_ground_truth(_gt(11, 11))
+    sync.on_state(_state(11, 12, 55_000))  # the stream resumes: rendered at once
+    gt, stamp = sync.pick()
+    assert gt.time == pytest.approx(11 * T) and stamp == 55_000
+    assert sync.repeated == 2
+
+
+def test_fallback_repeats_are_refused_too() -> None:
+    for rule in ("state", "ground_truth"):
+        sync = FrameSync(rule, T)
+        assert not sync.has_ground_truth
+        sync.on_ground_truth(_gt(12, 12))
+        assert sync.pick()[0].time == pytest.approx(12 * T)
+        assert sync.pick() is None
+        assert sync.repeated == 1 and sync.unsynced == (1 if rule == "state" else 0)
+        sync.on_ground_truth(_gt(13, 13))  # a new ground truth (the state stream has stopped): rendered
+        assert sync.pick()[0].time == pytest.approx(13 * T)

@@ -40,7 +40,10 @@ Frames never wait for anyone: a frame that cannot be sent is dropped by Zenoh (D
 control streams have priority over it.
 
 Status counters: ``frames`` published, ``late`` (a frame overran its 1/rate slot), ``no_ground_truth``,
-``unsynced`` (kinect-sim, ``sync = "state"``: frames without the ground truth of the last robot state);
+``unsynced`` (kinect-sim, ``sync = "state"``: frames without the ground truth of the last robot state),
+``repeated`` (kinect-sim: frame slots left empty because no ground truth arrived since the last
+frame, e.g. in ``sim-inproc`` once the robot service, which publishes it there, has stopped at the
+demo's end; see :meth:`FrameSync.pick`);
 with kinect-sim also, over the last 256 frames, ``state_age_us_p50/p99`` (the rendered state's
 capture stamp → render start: how old the newest ground truth was) and ``render_us_p50/p99``
 (render start → published: render, noise model, encoding, the Zenoh put; wall time) and its parts
@@ -151,6 +154,8 @@ class FrameSync:
         self._state: tuple[float, int] | None = None  # the last robot state: KRC time [s], stamp [ns]
         self._stamps = _RecentStamps()
         self.unsynced = 0  # ``sync = "state"`` picks without the last state's ground truth
+        self.repeated = 0  # picks refused: the ground truth to render was the last pick's
+        self._last: m.GroundTruth | None = None  # the ground truth of the last pick
 
     def on_state(self, st: m.RobotState) -> None:
         stamp = int(st.stamps.meas_recv or st.stamps.state_pub)
@@ -163,8 +168,16 @@ class FrameSync:
             self._gt = gt
             self._recent.append(gt)
 
+    @property
+    def has_ground_truth(self) -> bool:
+        """Whether any ground truth has arrived."""
+        return self._gt is not None
+
     def pick(self) -> tuple[m.GroundTruth, int] | None:
-        """The ground truth to render and its capture stamp [ns], or None (no ground truth yet).
+        """The ground truth to render and its capture stamp [ns], or None: no ground truth yet, or
+        the one to render is the one the last pick returned (counted in ``repeated``: nothing new
+        arrived, e.g. the ground truth's publisher has stopped or is paused; rendering it again
+        would publish the same state with its old capture stamp, an ever older duplicate).
 
         ``"state"``: the ground truth of the robot state that arrived last (the same KRC time,
         within a quarter period), stamped with that state's measurement stamp. Otherwise, and when
@@ -177,12 +190,20 @@ class FrameSync:
             if self.sync == "state" and state is not None:
                 for g in reversed(self._recent):
                     if abs(float(g.time) - state[0]) <= self.tol_s:
-                        return g, state[1]
+                        return self._new(g, state[1])
         if gt is None:
             return None
-        if self.sync == "state":
+        found = self._new(gt, self._stamps.lookup(int(gt.seq), int(gt.fri_seq)) or int(gt.stamp))
+        if found is not None and self.sync == "state":
             self.unsynced += 1
-        return gt, self._stamps.lookup(int(gt.seq), int(gt.fri_seq)) or int(gt.stamp)
+        return found
+
+    def _new(self, gt: m.GroundTruth, stamp: int) -> tuple[m.GroundTruth, int] | None:
+        if gt is self._last:
+            self.repeated += 1
+            return None
+        self._last = gt
+        return gt, stamp
 
 
 class CameraService(Service):
@@ -225,6 +246,7 @@ class CameraService(Service):
         self._gt_arrived = threading.Event()
         self._state_arrived = threading.Event()
         self.counters["unsynced"] = 0
+        self.counters["repeated"] = 0
         self.subscribe(self.topics.state, m.RobotState, self._on_state)
         self.subscribe(self.topics.ground_truth, m.GroundTruth, self._on_ground_truth)
 
@@ -239,8 +261,10 @@ class CameraService(Service):
     def _render_latest(self) -> DepthFrame | None:
         found = self._frames.pick()
         self.counters["unsynced"] = self._frames.unsynced
+        self.counters["repeated"] = self._frames.repeated
         if found is None:
-            self.counters["no_ground_truth"] += 1
+            if not self._frames.has_ground_truth:
+                self.counters["no_ground_truth"] += 1
             return None
         gt, stamp = found
         self._render_start_ns = time.monotonic_ns()
