@@ -71,6 +71,21 @@ MESSAGE_LAYOUT = "fjf"
 
 
 @nb.njit(cache=True)
+def copy_message_at(src, d_float, d_int, d_real):
+    """A command's arrays (``src``: a table of :data:`MESSAGE_LAYOUT`: float block, KRL ints, KRL
+    reals) into the three arrays given, element by element (same lengths)."""
+    s = at.f64_1d(src, 0)
+    for i in range(d_float.shape[0]):
+        d_float[i] = s[i]
+    s_int = at.i32_1d(src, 1)
+    for i in range(d_int.shape[0]):
+        d_int[i] = s_int[i]
+    s_real = at.f64_1d(src, 2)
+    for i in range(d_real.shape[0]):
+        d_real[i] = s_real[i]
+
+
+@nb.njit(cache=True)
 def command_period_at(main, period, src, dst, position, flags, ack_counter, act_strategy, act_error, t0, t_next,
                       braked, clamped, contact, place, vis, point, body, latency):  # fmt: skip
     """One command-mode period (module docstring). ``main``: the table of :data:`MAIN_ARRAYS`; ``period``:
@@ -94,15 +109,8 @@ def command_period_at(main, period, src, dst, position, flags, ack_counter, act_
     if not record_packet(fri_f, fri_i, at.f64_1d(main, 10), window, period_s, latency):
         return MISSED, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
     # 1. the answer becomes the emulator's command
-    cmd, s = at.f64_1d(main, 3), at.f64_1d(src, 0)
-    for i in range(cmd.shape[0]):
-        cmd[i] = s[i]
-    cmd_int, s_int = at.i32_1d(main, 4), at.i32_1d(src, 1)
-    for i in range(cmd_int.shape[0]):
-        cmd_int[i] = s_int[i]
-    cmd_real, s_real = at.f64_1d(main, 5), at.f64_1d(src, 2)
-    for i in range(cmd_real.shape[0]):
-        cmd_real[i] = s_real[i]
+    cmd_int = at.i32_1d(main, 4)
+    copy_message_at(src, at.f64_1d(main, 3), cmd_int, at.f64_1d(main, 5))
     # 2. quality and the KRC's check, 3. the KRL program has nothing new to act on
     if fri_i[2 * window + I_QUALITY] == 0:  # UNACCEPTABLE
         return FALLBACK, PLACED_NOTHING, statistics_view(fri_f, fri_i, window)
@@ -132,16 +140,9 @@ def copy_stamped_at(src, dst, strategy, mode, counter):
     :meth:`~anycontact.hal.krl_channel.KrlRequester.stamp`) into the copy's KRL ints. What
     ``Command.copy_from`` and ``stamp`` do to the arrays, in one call instead of six numpy operations
     (the scalar fields stay Python's): the in-process backend's answer, every period."""
-    d, s = at.f64_1d(dst, 0), at.f64_1d(src, 0)
-    for i in range(d.shape[0]):
-        d[i] = s[i]
-    d_int, s_int = at.i32_1d(dst, 1), at.i32_1d(src, 1)
-    for i in range(d_int.shape[0]):
-        d_int[i] = s_int[i]
+    d_int = at.i32_1d(dst, 1)
+    copy_message_at(src, at.f64_1d(dst, 0), d_int, at.f64_1d(dst, 2))
     d_int[REQ_STRATEGY], d_int[REQ_MODE], d_int[REQ_COUNTER] = strategy, mode, counter
-    d_real, s_real = at.f64_1d(dst, 2), at.f64_1d(src, 2)
-    for i in range(d_real.shape[0]):
-        d_real[i] = s_real[i]
 
 
 def main_table(arrays: tuple[np.ndarray, ...]) -> AddressTable:
