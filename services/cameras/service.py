@@ -149,7 +149,6 @@ class FrameSync:
         self.sync = sync
         self.tol_s = 0.25 * period_s  # a ground truth and a robot state of one instant: KRC times this close [s]
         self._lock = threading.Lock()
-        self._gt: m.GroundTruth | None = None
         self._recent: collections.deque[m.GroundTruth] = collections.deque(maxlen=8)  # newest last
         self._state: tuple[float, int] | None = None  # the last robot state: KRC time [s], stamp [ns]
         self._stamps = _RecentStamps()
@@ -165,13 +164,12 @@ class FrameSync:
 
     def on_ground_truth(self, gt: m.GroundTruth) -> None:
         with self._lock:
-            self._gt = gt
             self._recent.append(gt)
 
     @property
     def has_ground_truth(self) -> bool:
         """Whether any ground truth has arrived."""
-        return self._gt is not None
+        return bool(self._recent)
 
     def pick(self) -> tuple[m.GroundTruth, int] | None:
         """The ground truth to render and its capture stamp [ns], or None: no ground truth yet, or
@@ -186,7 +184,7 @@ class FrameSync:
         its own stamp.
         """
         with self._lock:
-            gt, state = self._gt, self._state
+            gt, state = (self._recent[-1] if self._recent else None), self._state
             if self.sync == "state" and state is not None:
                 for g in reversed(self._recent):
                     if abs(float(g.time) - state[0]) <= self.tol_s:
