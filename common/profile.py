@@ -222,7 +222,8 @@ COMPOSED_CHAIN = ("robot", "estimator", "controller")
 
 def compose_services(prof: Profile, members: list[str]) -> None:
     """Run ``members`` (in this order: the robot last) as one process: adds the container service
-    ``composed`` built from the members' specs (highest ``rt_priority``, their CPU sets, the union
+    ``composed`` built from the members' specs (highest ``rt_priority``; the union of their CPU sets
+    if every member has one, else none, with the main member's loop thread on its own; the union
     of their outside dependencies, the robot's restart policy) unless the profile defines it; the
     members keep their own tables and are no longer started as processes of their own."""
     where = f"{prof.source or prof.name} [profile] compose"
@@ -238,7 +239,10 @@ def compose_services(prof: Profile, members: list[str]) -> None:
     if CONTAINER in prof.services:
         return
     prios = [s.rt_priority for s in specs if s.rt_priority]
-    cpus = sorted({c for s in specs for c in (s.cpus or [])}) or None
+    # the process is pinned only where every member is (a member with no CPU set may run anywhere);
+    # the main member's loop thread keeps its own CPU set (the container pins that thread alone)
+    pinned = all(s.cpus for s in specs)
+    cpus = sorted({c for s in specs for c in s.cpus}) if pinned else None
     lead = prof.services[main]
     after = []
     for s in specs:
@@ -249,7 +253,7 @@ def compose_services(prof: Profile, members: list[str]) -> None:
         stop_timeout_s=max(s.stop_timeout_s for s in specs), after=after, cpus=cpus,
         rt_priority=max(prios) if prios else None, stop_first=any(s.stop_first for s in specs),
         stop_last=all(s.stop_last for s in specs),
-        config={"members": order, "main": main},
+        config={"members": order, "main": main, "main_cpus": list(lead.cpus) if lead.cpus else None},
     )
 
 

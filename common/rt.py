@@ -29,6 +29,13 @@ def pin_cpus(cpus: Iterable[int] | None) -> str:
     return f"cpu affinity: {sorted(want)}"
 
 
+def pin_this_thread(cpus: Iterable[int] | None) -> str:
+    """Restrict the calling thread alone to ``cpus`` (Linux: ``sched_setaffinity(0)`` acts on the
+    calling thread; threads it starts afterwards inherit the set, those running already keep theirs).
+    Same rules and report line as :func:`pin_cpus`, which is this call made before any thread exists."""
+    return pin_cpus(cpus)
+
+
 def set_fifo(priority: int | None) -> str:
     """Switch this process to SCHED_FIFO at ``priority`` (1..99) if permitted."""
     if not priority:

@@ -15,6 +15,10 @@ class ContainerConfig(ConfigStruct):
     members: list[str] = msgspec.field(default_factory=list)
     #: the member whose loop runs on the process's main thread (the robot: it is the clock)
     main: str = "robot"
+    #: the CPU set of the main member's loop thread (its own ``cpus``): that thread alone is pinned,
+    #: so the robot's loop shares the emulated KRC's CPU as in its own process, while the Zenoh
+    #: threads that run the other members' callbacks stay free (None: not pinned)
+    main_cpus: list[int] | None = None
 
     def check(self, params: Any, period_s: float, where: str) -> None:
         if not self.members:

@@ -9,9 +9,14 @@ on the project's 2-core host, plus a process wake-up). Everything that watches t
 same streams and tokens as in the distributed deployment.
 
 Lifecycle: the process takes its scheduling from its own spec (the launcher gives it the highest
-``rt_priority`` of its members), opens one session, starts the members in ``members`` order (the
-robot last, so its state finds its subscribers), runs the ``main`` member's loop (the robot: it is
-the clock) on the main thread and the others' loops on threads of their own. A member whose loop
+``rt_priority`` of its members, and their CPU sets only if every member has one), opens one session,
+starts the members in ``members`` order (the robot last, so its state finds its subscribers), runs
+the others' loops on threads of their own and the ``main`` member's loop (the robot: it is the
+clock) on the main thread, which alone is pinned to that member's own ``cpus`` (``main_cpus``): in
+the sim profiles the robot's loop shares the emulated KRC's CPU as it does in its own process, and
+the Zenoh threads that run the estimator's and controller's callbacks stay free, as those services
+are in their own processes. (Pinning the whole process to the robot's CPU put the chain and the
+KRC on one CPU: at 1 ms that CPU was ~95 % SCHED_FIFO and command mode was lost 3-7 times in 15 s.) A member whose loop
 fails is stopped on its own — its token disappears, so the robot answers the next cycle with its
 fallback (``producer_gone``), exactly as for a dead controller process; when the main member ends
 or fails the process stops everything, the robot first (it leaves command mode while the
@@ -115,6 +120,8 @@ class Container:
                                               daemon=True)
                         self._threads[name] = th
                         th.start()
+                # last, so no thread started before inherits it (Zenoh's are running already)
+                log.info("%s loop thread: %s", cfg.main, rt.pin_this_thread(cfg.main_cpus))
                 self.members[cfg.main].loop()
             except Exception as exc:
                 code = 1
