@@ -76,7 +76,11 @@ PACINGS = ("realtime", "lockstep")
 RING = 1 << 16  # samples kept for the timing statistics
 STEP_MARGIN_NS = 300_000  # kept free before a deadline on top of the physics cost (at most 0.1 T)
 STEP_WINDOW = 100  # step costs the physics reserve is estimated from
-SPIN_NS = 200_000  # busy-wait the last 0.2 ms before an MSR deadline (select wakes up coarsely)
+SPIN_NS = 200_000  # busy-wait the last 0.2 ms before an MSR deadline (select wakes up coarsely),
+#: but at most this fraction of the period: at 1 ms a 0.2 ms spin is a fifth of a core (the sim
+#: bridge 48.5 % of a core against 38.0 % with 0.1 ms in `bench loop --periods 0.001 --configs
+#: composed`, 8 against 15 misses of 15 000 and no command-mode loss in either); 5 ms keeps 0.2 ms
+SPIN_FRACTION = 0.1
 #: realtime: an MSR sent later than this fraction of the period after its deadline re-anchors the
 #: schedule on the actual send (counted ``late_sends``). Measured without it (natural-inertia on the
 #: stack, load 7-9): a KRC miss whose MSR left 2.6 ms late had 0.86 ms of answer window left, and
@@ -164,6 +168,7 @@ class KrcUdpLink:
         self._margin_ns = min(STEP_MARGIN_NS, self.period_ns // 10)
         self.step_reserve_ns = self._margin_ns
         self._late_send_ns = int(LATE_SEND_FRACTION * self.period_ns)
+        self._spin_ns = min(SPIN_NS, int(SPIN_FRACTION * self.period_ns))
         self._stalled_ns = 0  # realtime: how much later than asked this process woke in the current wait
 
     # ------------------------------------------------------------------ socket
@@ -214,7 +219,7 @@ class KrcUdpLink:
                 deadline_ns = time.monotonic_ns()
             else:
                 deadline_ns = t0 + k_sched * self.period_ns
-                self._service_until(deadline_ns - SPIN_NS, None)
+                self._service_until(deadline_ns - self._spin_ns, None)
                 while time.monotonic_ns() < deadline_ns:
                     pass
             sent_ns = self._send_msr(deadline_ns)
@@ -252,11 +257,11 @@ class KrcUdpLink:
                 self.emulator.step(None, None, record=False)
                 step_cost = time.monotonic_ns() - t_step
                 self._stalled_ns = 0
-                late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
+                late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - self._spin_ns, self.seq)
                 while late_ns is None and self._stalled_ns and not self._stop.is_set():
                     t0, stopped_ns, self._stalled_ns = t0 + self._stalled_ns, stopped_ns + self._stalled_ns, 0
                     self.counters["stalls"] += 1
-                    late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - SPIN_NS, self.seq)
+                    late_ns = self._service_until(t0 + (k_sched + 1) * self.period_ns - self._spin_ns, self.seq)
                 if late_ns is None:
                     self.counters["missed"] += 1
                     self.emulator.record_answer(None)
