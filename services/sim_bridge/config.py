@@ -2,11 +2,18 @@
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any, Literal
 
 import msgspec
 
 from anycontact.common.config import ConfigStruct
+
+#: the ground truth's default rate bound [Hz]: every period at 5 ms. Every period at 1 ms (1 kHz) cost
+#: the sim bridge ~86 µs per period and the recorder 1 000 more messages/s: in the full sim profile
+#: composed at 1 ms (`bench loop --periods 0.001 --configs full-composed`, 20 s) 146 deadline misses
+#: and 5 command-mode losses, against 6 misses and none at every 5th period
+GROUND_TRUTH_MAX_HZ = 200.0
 
 
 class SimBridgeConfig(ConfigStruct):
@@ -20,7 +27,9 @@ class SimBridgeConfig(ConfigStruct):
     krc_port: Annotated[int, msgspec.Meta(ge=0, le=65535)] = 0
     pacing: Literal["realtime", "lockstep"] = "realtime"
     answer_window: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.7  # of the period
-    ground_truth_every: Annotated[int, msgspec.Meta(ge=1)] = 1  # publish every N emulator periods
+    #: publish the ground truth every N emulator periods; None: every period, but at most
+    #: :data:`GROUND_TRUTH_MAX_HZ` (every 5th period at 1 ms, see :meth:`ground_truth_stride`)
+    ground_truth_every: Annotated[int, msgspec.Meta(ge=1)] | None = None
     scenario: str | None = None  # shortcut for emulator.scenario (hal/sim/scenarios/<name>.toml)
     #: "immediate": the scenario's times are KRC times (it runs from the emulator's start);
     #: "on_request": the virtual human waits until the scenario queryable is asked to start it
@@ -30,6 +39,12 @@ class SimBridgeConfig(ConfigStruct):
     #: protocol "sunrise": the emulated robot application (SunriseAppConfig fields: command_mode,
     #: joint_stiffness, joint_damping, start_hold_s, ...)
     sunrise: dict[str, Any] = msgspec.field(default_factory=dict)
+
+    def ground_truth_stride(self, period_s: float) -> int:
+        """Emulator periods [-] between two ground-truth messages at sample period ``period_s`` [s]."""
+        if self.ground_truth_every is not None:
+            return self.ground_truth_every
+        return max(1, math.ceil(1.0 / (GROUND_TRUTH_MAX_HZ * period_s) - 1e-9))
 
     def emulator_table(self, period_s: float, robot_params: str | None = None) -> dict[str, Any]:
         """The EmulatorConfig table: the profile's period and robot, this table's emulator keys."""

@@ -50,7 +50,7 @@ class SimBridgeService(Service):
         link_cfg = KrcLinkConfig(remote=(c.fri_host, c.fri_port), bind=("127.0.0.1", c.krc_port), pacing=c.pacing,
                                  answer_window=c.answer_window)
         link_cfg.validate()
-        self.gt_every = c.ground_truth_every
+        self.gt_every = c.ground_truth_stride(ctx.period_s)
         if c.protocol == "sunrise":
             from anycontact.hal.sim.sunrise_cabinet import SunriseAppConfig, SunriseCabinet
             from anycontact.hal.sim.sunrise_udp import SunriseUdpLink
