@@ -81,3 +81,17 @@ def test_the_shipped_sim_profile_thins_the_ground_truth_only_at_fast_rates() -> 
 def test_the_krc_link_spins_at_most_a_tenth_of_the_period(period_s: float, spin_ns: int) -> None:
     link = KrcUdpLink(LwrEmulator(EmulatorConfig(period_s=period_s)), KrcLinkConfig())
     assert link._spin_ns == spin_ns
+
+
+def test_the_launcher_warns_below_2ms_only_when_the_chain_is_not_composed() -> None:
+    from anycontact.launcher.supervisor import fast_period_warning
+
+    prof = load_profile("sim")
+    started = list(prof.services)
+    assert fast_period_warning(prof, started) is None  # 5 ms
+    prof.period_s = 0.001
+    warning = fast_period_warning(prof, started)
+    assert warning and "controller, estimator" in warning and "--composed" in warning
+    assert fast_period_warning(prof, [n for n in started if n not in ("estimator", "controller")]) is None
+    compose_services(prof, CHAIN)
+    assert fast_period_warning(prof, [*started, CONTAINER]) is None

@@ -44,6 +44,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -72,6 +73,21 @@ SCENARIO_QUERY_TIMEOUT_S = 10.0
 #: SCHED_FIFO priority of the hub's router threads when the services are its clients (routed
 #: fabric: secure profiles); below the robot (80), like deploy/systemd's router unit
 HUB_RT_PRIORITY = 70
+#: below this sample period [s] the launcher warns when the control chain is not composed: at 1 ms
+#: the three-process chain's end-to-end p50 (524 µs) was at its 0.55 T deadline (27 % misses, 14
+#: command-mode losses in 20 s of `bench loop --configs chain`), composed 5 misses in 20 000
+FAST_PERIOD_S = 0.002
+
+
+def fast_period_warning(profile: Any, started: Iterable[str]) -> str | None:
+    """The launcher's warning when ``profile`` runs below :data:`FAST_PERIOD_S` with the estimator or
+    the controller among the ``started`` services as processes of their own (not composed)."""
+    separate = {"estimator", "controller"} & (set(started) - set(profile.compose))
+    if profile.period_s >= FAST_PERIOD_S or not separate:
+        return None
+    return (f"WARNING: period {profile.period_s * 1e3:g} ms with {', '.join(sorted(separate))} in processes of their "
+            "own: the chain's Zenoh hops take most of the deadline (at 1 ms on a 2-core host: 27 % misses); "
+            "--composed runs robot, estimator and controller in one process (README: the composed deployment)")
 
 
 def free_tcp_port() -> int:
@@ -546,6 +562,9 @@ class Launcher:
         self.zs.declare_token(self.topics.alive(LAUNCHER))
         role = f"hub {self.profile.router}" if self.hub else f"client of {self.profile.router}"
         self.say(f"profile {self.profile.name!r}, robot {self.profile.robot!r}, {role}, logs {self.log_dir}")
+        warning = fast_period_warning(self.profile, self.procs)
+        if warning:
+            self.say(warning)
         ok = True
         for name in self.procs:
             if self.stop.is_set():
