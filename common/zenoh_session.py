@@ -367,6 +367,11 @@ class ZenohSession:
             with contextlib.suppress(Exception):
                 tok.undeclare()
 
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has begun (a callback that fails from then on met a closing session)."""
+        return self._closed
+
     def on_close(self, fn: Callable[[], None]) -> None:
         """Run ``fn`` just before the session closes (undeclare, flush...); errors are ignored."""
         self._closers.append(fn)

@@ -216,6 +216,11 @@ class Service:
                 on_msg(msg)
             except Exception:
                 counters["callback_errors"] += 1
+                if self.stop.is_set() or (self.zs is not None and self.zs.closed):
+                    # a last callback meeting a service or session in its stop sequence (its publishers
+                    # going, "session closed"): expected then, counted, not an error report
+                    log.debug("callback on %s failed during the stop:\n%s", key_expr, traceback.format_exc())
+                    return
                 if counters["callback_errors"] <= 5:
                     log.error("callback on %s failed:\n%s", key_expr, traceback.format_exc())
 
