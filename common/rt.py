@@ -15,7 +15,11 @@ from collections.abc import Iterable
 
 
 def pin_cpus(cpus: Iterable[int] | None) -> str:
-    """Restrict this process to ``cpus`` (ignored ones that do not exist). Returns a report line."""
+    """Restrict the calling thread to ``cpus`` (ignored ones that do not exist). Returns a report line.
+
+    Linux's ``sched_setaffinity(0)`` acts on the calling thread, and threads it starts afterwards
+    inherit the set: called before any thread exists it pins the process, called later (the
+    container's main loop thread) that thread alone, the threads already running keep theirs."""
     if not cpus:
         return "cpu affinity: unchanged"
     have = os.sched_getaffinity(0)
@@ -27,13 +31,6 @@ def pin_cpus(cpus: Iterable[int] | None) -> str:
     except OSError as exc:
         return f"cpu affinity: refused ({exc})"
     return f"cpu affinity: {sorted(want)}"
-
-
-def pin_this_thread(cpus: Iterable[int] | None) -> str:
-    """Restrict the calling thread alone to ``cpus`` (Linux: ``sched_setaffinity(0)`` acts on the
-    calling thread; threads it starts afterwards inherit the set, those running already keep theirs).
-    Same rules and report line as :func:`pin_cpus`, which is this call made before any thread exists."""
-    return pin_cpus(cpus)
 
 
 def set_fifo(priority: int | None) -> str:

@@ -50,7 +50,7 @@ def test_pinning_this_thread_leaves_the_other_threads_on_their_cpus() -> None:
     seen: dict[str, object] = {}
 
     def worker() -> None:
-        seen["line"] = rt.pin_this_thread([one])
+        seen["line"] = rt.pin_cpus([one])
         seen["inside"] = os.sched_getaffinity(0)
 
     th = threading.Thread(target=worker)
@@ -58,7 +58,7 @@ def test_pinning_this_thread_leaves_the_other_threads_on_their_cpus() -> None:
     th.join()
     assert seen["inside"] == {one} and seen["line"] == f"cpu affinity: [{one}]"
     assert os.sched_getaffinity(0) == before  # the calling thread (and the process) unchanged
-    assert rt.pin_this_thread(None) == "cpu affinity: unchanged"
+    assert rt.pin_cpus(None) == "cpu affinity: unchanged"
 
 
 @pytest.mark.parametrize(("period_s", "stride"), [(0.005, 1), (0.01, 1), (0.004, 2), (0.002, 3), (0.001, 5)])

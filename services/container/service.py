@@ -121,7 +121,7 @@ class Container:
                         self._threads[name] = th
                         th.start()
                 # last, so no thread started before inherits it (Zenoh's are running already)
-                log.info("%s loop thread: %s", cfg.main, rt.pin_this_thread(cfg.main_cpus))
+                log.info("%s loop thread: %s", cfg.main, rt.pin_cpus(cfg.main_cpus))
                 self.members[cfg.main].loop()
             except Exception as exc:
                 code = 1
