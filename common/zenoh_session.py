@@ -67,6 +67,8 @@ from anycontact.common import topics as tp
 from anycontact.common.fabric_auth import AUTH_MODES, FabricAuth, SignedPublisher, authenticated
 
 MODES = ("peer", "client", "router")
+#: ZenohSettings.control_callbacks
+CALLBACK_MODES = ("direct", "thread")
 LOOPBACK_EPHEMERAL = "tcp/127.0.0.1:0"
 
 
@@ -89,12 +91,20 @@ class ZenohSettings:
     auth_key: str | None = None
     #: create the key file when it is missing (a run directory's key; never a provisioned one)
     auth_create: bool = field(default=False, repr=False)
+    #: in a composed process, where the callback of a control stream published by another member
+    #: runs (:meth:`anycontact.services.runtime.Service.direct_delivery`): "direct" inside that
+    #: member's ``put`` (:meth:`ZenohSession.subscriber` ``direct``), "thread" handed to a
+    #: zenoh-python thread first (one thread wake-up more per hop). Between processes callbacks
+    #: are always handed to a thread (measured no faster direct). README, "How each hop waits".
+    control_callbacks: str = "direct"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"zenoh mode must be one of {MODES}, not {self.mode!r}")
         if self.auth not in AUTH_MODES:
             raise ValueError(f"zenoh auth must be one of {AUTH_MODES}, not {self.auth!r}")
+        if self.control_callbacks not in CALLBACK_MODES:
+            raise ValueError(f"zenoh control_callbacks must be one of {CALLBACK_MODES}, not {self.control_callbacks!r}")
         for ep in [*self.connect, *self.listen]:
             if not isinstance(ep, str) or "/" not in ep:
                 raise ValueError(f"zenoh endpoint {ep!r} must look like 'tcp/127.0.0.1:7447'")
@@ -102,7 +112,7 @@ class ZenohSettings:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ZenohSettings:
         known = {"mode", "connect", "listen", "multicast_scouting", "gossip", "config_file", "extra", "auth",
-                 "auth_key"}
+                 "auth_key", "control_callbacks"}
         unknown = set(d) - known - {"router"}
         if unknown:
             raise ValueError(f"unknown [zenoh] keys: {sorted(unknown)}")
@@ -120,6 +130,7 @@ class ZenohSettings:
             "extra": dict(self.extra),
             "auth": self.auth,
             "auth_key": self.auth_key,
+            "control_callbacks": self.control_callbacks,
         }
 
     def for_identity(self, name: str) -> ZenohSettings:
@@ -426,7 +437,13 @@ class ZenohSession:
                 kw["attachment"] = self.auth.tag(key_expr, payload)
         return self._s().get(key_expr, **kw)
 
-    def subscriber(self, key_expr: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
+    def subscriber(self, key_expr: str, callback: Callable[[zenoh.Sample], None],
+                   direct: bool = False) -> zenoh.Subscriber:
+        """A callback subscriber. ``direct``: the callback runs in the thread that receives the
+        sample (Zenoh's network thread, or a local publisher's ``put``) instead of being handed to
+        a zenoh-python thread first; it must then be short and never wait for another sample."""
+        if direct:
+            return self._s().declare_subscriber(key_expr, zenoh.handlers.Callback(callback, indirect=False))
         return self._s().declare_subscriber(key_expr, callback)
 
     def liveliness_subscriber(

@@ -153,6 +153,11 @@ class Service:
         self._queries: dict[str, int] = {"query_oversized": 0, "query_unauthenticated": 0}
         self._dropped_logged: dict[str, int] = {}
         self._spans: dict[str, SpanClock] = {}
+        #: in a composed process (set by :class:`anycontact.services.container.service.Container`):
+        #: the services sharing it, and the one whose loop keeps the cycle's clock and deadline (the
+        #: robot), whose streams are never delivered directly (:meth:`direct_delivery`)
+        self.colocated: frozenset[str] = frozenset()
+        self.clock_member: str | None = None
 
     # ---------------------------------------------------------------- for subclasses
     def setup(self) -> None:
@@ -183,8 +188,12 @@ class Service:
         return self.zs.publisher(key_expr)
 
     def subscribe(self, key_expr: str, msg_type: type[M], on_msg: Callable[[M], None],
-                  max_bytes: int | None = None, span: str | None = None) -> m.Decoder[M]:
+                  max_bytes: int | None = None, span: str | None = None,
+                  control_from: str | None = None) -> m.Decoder[M]:
         """Subscribe with decoding: ``on_msg`` gets only valid messages; failures are counted.
+
+        ``control_from``: this is a control-path stream and that service publishes it; see
+        :meth:`direct_delivery` for where its callback then runs.
 
         ``span``: time every callback (tag check, decode, ``on_msg`` with its encode and put) in wall
         time, and a sample of them in thread-CPU time (:meth:`SpanClock.want_cpu`), into the
@@ -224,8 +233,9 @@ class Service:
                 if counters["callback_errors"] <= 5:
                     log.error("callback on %s failed:\n%s", key_expr, traceback.format_exc())
 
+        direct = self.direct_delivery(control_from)
         if span is None:
-            self._subs.append(self.zs.subscriber(key_expr, callback))
+            self._subs.append(self.zs.subscriber(key_expr, callback, direct=direct))
             return dec
         clock = self.span(span)
         cpu_start, record, wall_now = clock.cpu_start, clock.record, time.monotonic_ns
@@ -235,8 +245,19 @@ class Service:
             callback(sample)
             record(t0, c0)
 
-        self._subs.append(self.zs.subscriber(key_expr, timed))
+        self._subs.append(self.zs.subscriber(key_expr, timed, direct=direct))
         return dec
+
+    def direct_delivery(self, control_from: str | None) -> bool:
+        """Whether the callback of a control stream published by ``control_from`` runs inside that
+        publisher's ``put`` instead of on a zenoh-python thread: only in a composed process, for a
+        publisher that is another member (:attr:`colocated`) but not the :attr:`clock_member`, whose
+        loop must stay free to send the fallback at the deadline, and with the fabric's
+        ``control_callbacks = "direct"`` (default). In-process that saves a thread wake-up per hop
+        (``bench hop``: 67 -> 18 µs p50); between processes the hand-over costs nothing measurable
+        (133 against 135 µs p50) and keeps Python off Zenoh's network threads, so it stays."""
+        return (control_from is not None and control_from in self.colocated
+                and control_from != self.clock_member and self.ctx.profile.zenoh.control_callbacks == "direct")
 
     def span(self, name: str) -> SpanClock:
         """The service's :class:`SpanClock` ``name`` (created on first use; its counts go out with

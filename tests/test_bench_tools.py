@@ -19,16 +19,18 @@ from anycontact.bench.loop import parse_override
 # two processes, a Zenoh session and UDP sockets, and most pings answered within the period: an
 # integration test (3.11's run, on a machine it has to itself), not one of every Python's unit tests
 @pytest.mark.integration
-def test_bench_hop_measures_udp_and_zenoh_between_two_processes(tmp_path) -> None:
+def test_bench_hop_measures_udp_and_zenoh_between_two_processes_in_alternating_turns(tmp_path) -> None:
     out = tmp_path / "hop.json"
-    run = subprocess.run([sys.executable, "-m", "anycontact", "bench", "hop", "--seconds", "1", "--transports",
-                          "udp,zenoh", "--out", str(out)], cwd=REPO_ROOT, capture_output=True, text=True,
-                         timeout=120)
+    transports = ("udp", "zenoh", "zenoh-direct", "zenoh-local-direct")
+    run = subprocess.run([sys.executable, "-m", "anycontact", "bench", "hop", "--seconds", "1", "--rounds", "2",
+                          "--transports", ",".join(transports), "--out", str(out)], cwd=REPO_ROOT,
+                         capture_output=True, text=True, timeout=240)
     assert run.returncode == 0, run.stderr[-2000:]
     res = json.loads(out.read_text())
-    for transport in ("udp", "zenoh"):
+    for transport in transports:
         r = res["transports"][transport]
         assert "error" not in r, r
+        assert r["turns"] == 2 and "rtt_ns" not in r  # two turns of 100 pings, raw RTTs not in the JSON
         assert r["echoed_in_period"] + r["lost_or_late"] == r["sent"] == 200
         assert r["echoed_in_period"] >= 100  # most pings came back within the period
         s = r["one_way_us"]

@@ -10,7 +10,10 @@ none, to see what deep CPU idle states cost) when permitted:
 
 - ``udp``            raw UDP sockets between the two Python processes (the OS + interpreter floor);
 - ``zenoh``          the fabric's control QoS (peer-to-peer TCP on loopback, REAL_TIME, express,
-                     DROP; :mod:`anycontact.common.zenoh_session` settings), callbacks on Zenoh's threads;
+                     DROP; :mod:`anycontact.common.zenoh_session` settings), each callback handed by
+                     Zenoh's receiving thread to a zenoh-python thread (as the services' are);
+- ``zenoh-direct``   the same, each callback run in Zenoh's receiving thread itself (no faster between
+                     processes on this host, so the services do not; in-process they do, below);
 - ``zenoh-lowlatency`` the same with Zenoh's low-latency unicast transport (QoS off). Not used by
                      the fabric: without QoS the 600 kB depth frames would share the control
                      streams' priority, and that transport does not fragment large messages;
@@ -19,7 +22,14 @@ none, to see what deep CPU idle states cost) when permitted:
 - ``zenoh-spin``     the far end busy-polls the channel (``try_recv`` in a loop): the wake-up of an
                      idle vCPU never happens, at the price of a whole core;
 - ``zenoh-local``    both ends in one process and one session (the composed deployment's
-                     in-process delivery: no TCP, a Zenoh thread runs the callback).
+                     in-process delivery: no TCP, a zenoh-python thread runs the callback);
+- ``zenoh-local-direct`` the same with direct callbacks: the echo runs inside the ping's ``put``,
+                     the answer's callback inside the echo's (the composed chain after the state,
+                     ``[zenoh] control_callbacks = "direct"``).
+
+``--rounds N`` splits each transport's time into N turns, the transports taking turns, so a phase
+of a slower host (on this shared VM the speed of a fixed workload varies up to 2x over seconds)
+falls on all of them alike.
 
 Each transport also reports the far end's CPU use (share of one core over the run) and the host's
 cpuidle driver (``none``: the vCPU halts in the hypervisor and a PM QoS request changes nothing).
@@ -49,7 +59,12 @@ from anycontact.common.paths import child_cwd
 from anycontact.common.timing import exact_stats
 from anycontact.launcher.supervisor import free_tcp_port, free_udp_port
 
-TRANSPORTS = ("udp", "zenoh", "zenoh-lowlatency", "zenoh-recv", "zenoh-spin", "zenoh-local")
+TRANSPORTS = ("udp", "zenoh", "zenoh-direct", "zenoh-lowlatency", "zenoh-recv", "zenoh-spin", "zenoh-local",
+              "zenoh-local-direct")
+#: transports whose callbacks run in Zenoh's receiving thread (ZenohSession.subscriber direct=True)
+DIRECT = ("zenoh-direct", "zenoh-local-direct")
+#: transports with both ends in one process
+LOCAL = ("zenoh-local", "zenoh-local-direct")
 PAYLOAD_BYTES = 512
 LOWLATENCY = {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}
 
@@ -111,7 +126,7 @@ def _echo_until(transport: str, port: int, end: float) -> int:
 
             threading.Thread(target=serve, name="echo", daemon=True).start()
         else:
-            zs.subscriber(key, lambda s: pub.put(s.payload.to_bytes()))
+            zs.subscriber(key, lambda s: pub.put(s.payload.to_bytes()), direct=transport in DIRECT)
         while time.monotonic() < end:
             time.sleep(0.1)
     finally:
@@ -148,10 +163,12 @@ def _ping(transport: str, port: int, cycles: int, period_s: float) -> list[int]:
 
     try:
         pub = zs.publisher("anycontact/bench-hop/ping/state", QOS_CONTROL)
-        zs.subscriber("anycontact/bench-hop/pong/state", on_pong)
-        if transport == "zenoh-local":  # the echo in this process and session (composed delivery)
+        direct = transport in DIRECT
+        zs.subscriber("anycontact/bench-hop/pong/state", on_pong, direct=direct)
+        if transport in LOCAL:  # the echo in this process and session (composed delivery)
             echo_pub = zs.publisher("anycontact/bench-hop/pong/state", QOS_CONTROL)
-            zs.subscriber("anycontact/bench-hop/ping/state", lambda s: echo_pub.put(s.payload.to_bytes()))
+            zs.subscriber("anycontact/bench-hop/ping/state", lambda s: echo_pub.put(s.payload.to_bytes()),
+                          direct=direct)
         time.sleep(2.0)  # the echo side connects and declares
         for _ in range(cycles):
             got.clear()
@@ -188,6 +205,7 @@ def _role_main(argv: list[str]) -> int:
 
 def run_transport(transport: str, cycles: int, period_s: float, rt_priority: int,
                   cpu_latency_us: int = 0) -> dict[str, Any]:
+    """One turn of ``transport``: its figures (see :func:`summarise`) and the raw ``rtt_ns``."""
     port = free_udp_port() if transport == "udp" else free_tcp_port()
     base = [sys.executable, "-m", "anycontact.bench.hop", "--transport", transport, "--port", str(port),
             "--cycles", str(cycles), "--period", str(period_s), "--rt-priority", str(rt_priority),
@@ -200,7 +218,7 @@ def run_transport(transport: str, cycles: int, period_s: float, rt_priority: int
         first, second = (["--role", "ping"], ["--role", "echo"]) if ping_first else (["--role", "echo"],
                                                                                      ["--role", "ping"])
         procs.append(subprocess.Popen(base + first, cwd=child_cwd(), env=env, stdout=subprocess.PIPE, text=True))
-        if transport != "zenoh-local":
+        if transport not in LOCAL:
             time.sleep(0.5)
             procs.append(subprocess.Popen(base + second, cwd=child_cwd(), env=env, stdout=subprocess.PIPE,
                                           text=True))
@@ -224,16 +242,24 @@ def run_transport(transport: str, cycles: int, period_s: float, rt_priority: int
                 p.kill()
                 p.wait(5)
     res = json.loads(out.strip().splitlines()[-1])
-    rtts = res["rtt_ns"]
+    return summarise([res["rtt_ns"]], cycles, res["scheduler"], [echo_cpu] if echo_cpu is not None else [])
+
+
+def summarise(turns: list[list[int]], sent: int, scheduler: str, echo_cpu: list[float]) -> dict[str, Any]:
+    """The figures of one transport over its turns: one-way latency = RTT / 2 [µs], the pings not
+    echoed within the period, the far end's mean share of a core (None: same process)."""
+    rtts = [r for turn in turns for r in turn]
     one_way = exact_stats([r // 2 for r in rtts])
     return {
-        "scheduler": res["scheduler"],
-        "sent": cycles,
+        "scheduler": scheduler,
+        "sent": sent,
+        "turns": len(turns),
         "echoed_in_period": len(rtts),
-        "lost_or_late": cycles - len(rtts),
+        "lost_or_late": sent - len(rtts),
         "one_way_us": {k: (v / 1e3 if k != "n" else v) for k, v in one_way.items()},
         "rtt_us_p50": float(np.percentile(rtts, 50)) / 1e3 if rtts else None,
-        "echo_cpu_share": echo_cpu,
+        "echo_cpu_share": float(np.mean(echo_cpu)) if echo_cpu else None,
+        "rtt_ns": rtts,
     }
 
 
@@ -245,27 +271,45 @@ def main(argv: list[str]) -> int:
     add_rt_priority(ap, 70, help="SCHED_FIFO priority of both ends (0 = off)")
     ap.add_argument("--cpu-latency-us", type=int, default=0,
                     help="PM QoS CPU wake-up latency both ends request [us] (-1 = none)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="turns per transport, the transports alternating (default 1: one after the other)")
     args = ap.parse_args(argv)
-    cycles = max(100, round(args.seconds / args.period))
+    rounds = max(1, args.rounds)
+    cycles = max(100, round(args.seconds / args.period / rounds))
     results: dict[str, Any] = {"period_s": args.period, "cycles": cycles, "payload_bytes": PAYLOAD_BYTES,
                                "cpu_latency_us": args.cpu_latency_us, "cpuidle_driver": cpuidle_driver(),
                                "host_cpus": os.cpu_count(), "load_avg_start": os.getloadavg(), "transports": {}}
-    print(f"one-way latency of one Python-to-Python hop, {cycles} pings at {args.period * 1e3:g} ms "
+    print(f"one-way latency of one Python-to-Python hop, {rounds} x {cycles} pings at {args.period * 1e3:g} ms "
           f"({PAYLOAD_BYTES} B), microseconds; cpuidle driver: {results['cpuidle_driver']}")
-    for transport in [t for t in args.transports.split(",") if t]:
+    transports = [t for t in args.transports.split(",") if t]
+    for transport in transports:
         if transport not in TRANSPORTS:
             raise SystemExit(f"unknown transport {transport!r}; known: {', '.join(TRANSPORTS)}")
-        try:
-            r = run_transport(transport, cycles, args.period, args.rt_priority, args.cpu_latency_us)
-        except Exception as exc:
-            r = {"error": f"{type(exc).__name__}: {exc}"[:300]}
-            print(f"{transport:<18} FAILED: {r['error']}")
-        else:
-            s = r["one_way_us"]
-            share = r["echo_cpu_share"]
-            cpu = f"{100 * share:5.1f} % of a core" if share is not None else "(same process)"
-            print(f"{transport:<18} p50 {s['p50']:7.1f}  p99 {s['p99']:7.1f}  p99.9 {s['p99.9']:7.1f}  "
-                  f"max {s['max']:8.1f}  lost/late {r['lost_or_late']}  far end {cpu}  ({r['scheduler']})")
+    turns: dict[str, list[dict[str, Any]]] = {t: [] for t in transports}
+    failed: dict[str, str] = {}
+    for _ in range(rounds):
+        for transport in transports:
+            if transport in failed:
+                continue
+            try:
+                turns[transport].append(run_transport(transport, cycles, args.period, args.rt_priority,
+                                                      args.cpu_latency_us))
+            except Exception as exc:
+                failed[transport] = f"{type(exc).__name__}: {exc}"[:300]
+    for transport in transports:
+        if transport in failed:
+            results["transports"][transport] = {"error": failed[transport]}
+            print(f"{transport:<18} FAILED: {failed[transport]}")
+            continue
+        done = turns[transport]
+        r = summarise([t["rtt_ns"] for t in done], cycles * len(done), done[0]["scheduler"],
+                      [t["echo_cpu_share"] for t in done if t["echo_cpu_share"] is not None])
+        r.pop("rtt_ns")
+        s = r["one_way_us"]
+        share = r["echo_cpu_share"]
+        cpu = f"{100 * share:5.1f} % of a core" if share is not None else "(same process)"
+        print(f"{transport:<18} p50 {s['p50']:7.1f}  p99 {s['p99']:7.1f}  p99.9 {s['p99.9']:7.1f}  "
+              f"max {s['max']:8.1f}  lost/late {r['lost_or_late']}  far end {cpu}  ({r['scheduler']})")
         results["transports"][transport] = r
     results["load_avg_end"] = os.getloadavg()
     out = write_report(args.out, results)

@@ -55,10 +55,10 @@ from anycontact.bench import bench_parser, write_report
 from anycontact.common import messages as m
 from anycontact.common import rt
 from anycontact.common.paths import child_cwd
-from anycontact.common.profile import load_profile
+from anycontact.common.profile import Profile, load_profile
 from anycontact.common.timing import HOPS, exact_stats, span_stats
 from anycontact.common.topics import Topics
-from anycontact.common.zenoh_session import ZenohSession, peer_settings
+from anycontact.common.zenoh_session import ZenohSession, ZenohSettings, peer_settings
 
 CHAIN = ("robot", "estimator", "controller")
 
@@ -212,6 +212,14 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return service, name, value
 
 
+def apply_zenoh_overrides(prof: Profile) -> Profile:
+    """``--set zenoh.key=value``: the profile's [zenoh] settings changed (validated as in a file)."""
+    changes = {key: value for service, key, value in OVERRIDES if service == "zenoh"}
+    if changes:
+        prof.zenoh = ZenohSettings.from_dict({**prof.zenoh.to_dict(), **changes})
+    return prof
+
+
 def _profile_for(name: str, period_s: float, robot: str, light: bool = False):
     """The profile with the period changed; time constants scale with it (deadline 0.6 T).
     ``light``: the controller reads the robot state and runs the joint damping law (no estimator):
@@ -239,7 +247,10 @@ def _profile_for(name: str, period_s: float, robot: str, light: bool = False):
             be["quality"] = {"perfect": [0.01, 0.6, 0.2]}
     if "sim_bridge" in prof.services:
         prof.services["sim_bridge"].config.setdefault("emulator", {})["period_s"] = period_s
+    apply_zenoh_overrides(prof)
     for service, key, value in OVERRIDES:
+        if service == "zenoh":
+            continue
         if service not in prof.services:
             raise ValueError(f"--set {service}.{key}: profile {name!r} has no service {service!r}")
         prof.services[service].config[key] = value

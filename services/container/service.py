@@ -3,10 +3,13 @@
 Like a ROS 2 component container: every member is the same service object it is in its own process
 (``build_service(ctx)`` of its package, its own profile table, publishers, subscribers, status stream and
 liveliness token), but all share this process's one Zenoh session, so the control chain's data
-still crosses Zenoh — delivered in-process (a Zenoh thread runs the subscriber's callback, ~30 µs
-after the ``put``) instead of over the loopback TCP link between two processes (~150-300 µs per hop
-on the project's 2-core host, plus a process wake-up). Everything that watches the fabric sees the
-same streams and tokens as in the distributed deployment.
+still crosses Zenoh — delivered in-process instead of over the loopback TCP link between two
+processes (~130-180 µs per hop on the project's 2-core host, ``bench hop``). The estimate's and the
+command's callbacks run inside the ``put`` that publishes them (``[zenoh] control_callbacks =
+"direct"``: 18 µs p50 per hop against 67 µs handed to a zenoh-python thread); the robot's state is
+handed to a thread, so the robot's loop (the clock, which sends the fallback at the deadline) never
+runs another member's step (:meth:`~anycontact.services.runtime.Service.direct_delivery`).
+Everything that watches the fabric sees the same streams and tokens as in the distributed deployment.
 
 Lifecycle: the process takes its scheduling from its own spec (the launcher gives it the highest
 ``rt_priority`` of its members, and their CPU sets only if every member has one), opens one session,
@@ -57,7 +60,10 @@ class Container:
                                 "composed: its package has no build_service(ctx) factory")
             factories[name] = factory
         for name, spec in specs.items():
-            self.members[name] = factories[name](ServiceContext(ctx.profile, spec))
+            svc = factories[name](ServiceContext(ctx.profile, spec))
+            svc.colocated = frozenset(specs)  # control streams among members: delivered inside the put
+            svc.clock_member = self.config.main  # ... except the robot's: none runs on its loop's thread
+            self.members[name] = svc
         self.stop = threading.Event()
         self.failed: dict[str, str] = {}
         self._threads: dict[str, threading.Thread] = {}

@@ -56,9 +56,11 @@ class ControllerService(Service):
         self.pub = self.publisher(self.topics.command(self.name))
         if self.cfg.input == "estimate":
             # the view decodes only what the controller reads of the estimate (same wire format)
-            self.subscribe(self.topics.estimate, m.ContactEstimateView, self.on_estimate, span="controller")
+            self.subscribe(self.topics.estimate, m.ContactEstimateView, self.on_estimate, span="controller",
+                           control_from="estimator")
         else:
-            self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="controller")
+            self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="controller",
+                           control_from="robot")
         assert self.zs is not None
         # size-checked, and a change request must carry the run key's tag (Service.queryable)
         self._queryable = self.queryable(self.topics.config(self.name), self.on_query)

@@ -142,7 +142,8 @@ class EstimatorService(Service):
         if self.torque_source == "commanded":
             self.subscribe(self.topics.command(self.producer), m.TorqueCommand, self.on_command)
         # the view decodes only what the estimator reads of the state (same wire format, half the cost)
-        self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="estimator")
+        self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="estimator",
+                       control_from="robot")
 
     def extra_counters(self) -> dict[str, int]:
         return {"residual_gaps": self.estimator.residual.gaps, "detections": self.estimator.detector.onsets}
