@@ -26,6 +26,7 @@ from anycontact.common.cli_help import parser
 KERNEL_MODULES = (
     "common/kernels.py",
     "common/estimation/kernels.py",
+    "common/estimation/wire.py",
     "common/control/kernels.py",
     "common/perception/kernels.py",
     "common/recording/depth_codec_kernels.py",
@@ -40,6 +41,7 @@ KERNEL_MODULES = (
     "hal/sim/torque_loop.py",
     "hal/sunrise/kernel.py",
     "services/cameras/depth_kernels.py",
+    "services/robot/state_wire.py",
 )
 
 
@@ -141,9 +143,11 @@ def compile_all(report: bool = True) -> float:
     from anycontact.hal.sim.emulator import compile_kernels
     from anycontact.hal.sunrise.kernel import warm_up as sunrise_warm_up
     from anycontact.services.cameras.kinect_sim import KinectSim
+    from anycontact.services.robot.state_wire import warm_up as state_writer_warm_up
 
     steps = (("control path", pipeline.warm_up), ("emulator", compile_kernels), ("perception", perception_warm_up),
              ("kinect-sim", lambda: KinectSim().render(np.zeros(7))), ("sunrise codec", sunrise_warm_up),
+             ("state writer", state_writer_warm_up),
              ("depth codec", depth_codec_warm_up))
     for name, step in steps:
         t = time.perf_counter()

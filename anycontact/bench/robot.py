@@ -3,7 +3,9 @@
 - ``publish``: an FRI 1.x measurement datagram (916 bytes, recorded from the emulator) is decoded
   by the FRI backend's codec into the :class:`Measurement`, the joint velocity filtered, the
   :class:`RobotState` built and encoded — what happens between the datagram's arrival and the
-  state's ``put`` (the robot's ``robot.publish`` hop without the socket wake-up);
+  state's ``put`` (the robot's ``robot.publish`` hop without the socket wake-up), the payload by
+  the service's compiled writer; ``publish_struct`` the same with the message Struct and msgspec
+  (the path the writer replaced, for comparison: not a target);
 - ``send``: a controller's :class:`TorqueCommand` payload is decoded, validated by the command
   guard (``CommandSlot.offer``), filled into the command arrays, clamped into every limit and handed
   to the real FRI backend, which encodes the 376-byte datagram and sends it over a real loopback UDP
@@ -37,6 +39,7 @@ from anycontact.services.robot.command_slot import CommandSlot
 from anycontact.services.robot.messages import robot_state_message
 from anycontact.services.robot.mode_control import active_strategy, in_torque_mode
 from anycontact.services.robot.outgoing import OutgoingCommand
+from anycontact.services.robot.state_wire import StateWriter
 
 
 def _datagrams(cycles: int, period_s: float) -> list[bytes]:
@@ -63,11 +66,14 @@ def _datagrams(cycles: int, period_s: float) -> list[bytes]:
     return out
 
 
-def time_publish(datagrams: list[bytes], period_s: float, idle_s: float = 0.0) -> np.ndarray:
+def time_publish(datagrams: list[bytes], period_s: float, idle_s: float = 0.0, struct: bool = False) -> np.ndarray:
+    """Decode, velocity, the state's payload: the service's compiled writer, or (``struct``) the
+    message Struct and msgspec, the path it replaced (same bytes: tests/test_robot_state_wire.py)."""
     params = load_robot_params()
     codec, meas = MsrCodec(), Measurement()
     vel = VelocityFilter(period_s, 40.0, n=params.n)
     mirror = np.zeros(params.n)
+    writer = StateWriter("bench", params.n)
     times = np.empty(len(datagrams), dtype=np.int64)
     for i, dg in enumerate(datagrams):
         codec.buffer[: len(dg)] = dg  # what recvfrom_into leaves in the codec's buffer
@@ -77,11 +83,16 @@ def time_publish(datagrams: list[bytes], period_s: float, idle_s: float = 0.0) -
         codec.decode_from_buffer(len(dg), meas)
         qd = vel.update(meas.msr_jnt_pos, 1)
         commanding = in_torque_mode(meas)
-        st = robot_state_message(meas, "bench", i + 1, qd, vel.cutoff_hz, period_s, commanding,
-                                 active_strategy(meas), mirror)
-        st.stamps.meas_recv = t0
-        st.stamps.state_pub = time.monotonic_ns()
-        m.encode(st)
+        if struct:
+            st = robot_state_message(meas, "bench", i + 1, qd, vel.cutoff_hz, period_s, commanding,
+                                     active_strategy(meas), mirror)
+            st.epoch = 1
+            st.stamps.meas_recv = t0
+            st.stamps.state_pub = time.monotonic_ns()
+            m.encode(st)
+        else:
+            writer.encode(meas, i + 1, 1, t0, time.monotonic_ns(), qd, vel.cutoff_hz, period_s, commanding,
+                          active_strategy(meas), mirror)
         times[i] = time.perf_counter_ns() - t0
     return times
 
@@ -148,13 +159,15 @@ def main(argv: list[str]) -> int:
     gc.collect()
     gc.freeze()
     results = {}
-    for name, fn in (("publish", time_publish), ("send", time_send)):
+    paths = (("publish", time_publish), ("send", time_send),
+             ("publish_struct", lambda d, p, i: time_publish(d, p, i, struct=True)))
+    for name, fn in paths:
         times = fn(datagrams, args.period, args.idle_ms / 1e3)[20:]
         us = {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(times).items()}
         results[name] = us
         print(f"robot {name:<8} p50 {us['p50']:7.1f} µs  p99 {us['p99']:7.1f}  p99.9 {us['p99.9']:7.1f}  "
               f"max {us['max']:7.1f}  ({us['n']} cycles)", flush=True)
-    met = all(r["p50"] <= 50.0 and r["p99"] <= 100.0 for r in results.values())
+    met = all(r["p50"] <= 50.0 and r["p99"] <= 100.0 for k, r in results.items() if k != "publish_struct")
     print(f"both paths vs target p50 <= 50 / p99 <= 100 us: {'met' if met else 'NOT met'}")
     report = {"benchmark": "robot", "unit": "microseconds per robot cycle", "period_s": args.period,
               "idle_ms": args.idle_ms, "scheduler": sched, "host": host, "results": results,

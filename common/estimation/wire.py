@@ -7,9 +7,9 @@ and encoding it cost ~10 µs of the estimator's ~45 µs per cycle on the project
 wire format from the estimator's own arrays costs one kernel call. The format is msgspec's for
 these types (:mod:`anycontact.common.messages`): a map per Struct with every field in declaration
 order, floats as float64 (0xcb), ints in their shortest form, bools 0xc2/0xc3, fixed-length float
-lists as arrays. The field order is checked against the Structs when this module is imported, and
-``tests/test_estimator_wire.py`` compares the bytes with msgspec's on recorded cycles (contact,
-free motion, missing and stale points).
+lists as arrays (the primitives: :mod:`anycontact.common.msgpack_kernels`). The field order is
+checked against the Structs when this module is imported, and ``tests/test_estimator_wire.py``
+compares the bytes with msgspec's on recorded cycles (contact, free motion, missing and stale points).
 
 The values follow ``estimate_message``: the first contact is reported; link, point and σ are zero
 without a usable point; ``observable`` holds the first ``rank`` (≤ 3) basis columns as rows;
@@ -25,6 +25,15 @@ from anycontact.common import messages as m
 from anycontact.common.estimation import kernels as kern
 from anycontact.common.estimation.estimator import ContactEstimator
 from anycontact.common.kernels import JIT
+from anycontact.common.msgpack_kernels import INT64_END as _INT64_END
+from anycontact.common.msgpack_kernels import bool_ as _bool
+from anycontact.common.msgpack_kernels import f64 as _f64
+from anycontact.common.msgpack_kernels import int_ as _int
+from anycontact.common.msgpack_kernels import key as _key
+from anycontact.common.msgpack_kernels import map_header as _map
+from anycontact.common.msgpack_kernels import seg as _seg
+from anycontact.common.msgpack_kernels import template
+from anycontact.common.msgpack_kernels import vec as _vec
 
 #: the fields as this writer emits them (checked against the Structs at import)
 _STAMPS = ("meas_recv", "state_pub", "est_recv", "est_pub", "ctrl_recv", "cmd_pub", "cmd_recv", "cmd_sent")
@@ -37,19 +46,6 @@ for _t, _f in ((m.Stamps, _STAMPS), (m.StateEcho, _ECHO), (m.ContactEstimate, _E
         raise RuntimeError(f"{_t.__name__} changed: update anycontact.common.estimation.wire")
 
 
-_INT64_END = 2**63
-
-
-def _map(n: int) -> bytes:
-    return bytes([0x80 | n]) if n < 16 else bytes([0xDE]) + n.to_bytes(2, "big")
-
-
-def _key(name: str) -> bytes:
-    b = name.encode()
-    assert len(b) < 32
-    return bytes([0xA0 | len(b)]) + b
-
-
 def _template() -> tuple[np.ndarray, np.ndarray]:
     """The constant bytes between the values (map headers and keys), in writing order: segment k
     precedes value k."""
@@ -58,76 +54,7 @@ def _template() -> tuple[np.ndarray, np.ndarray]:
     segs += [_key("state") + _map(len(_ECHO)) + _key(_ECHO[0])]
     segs += [_key(s) for s in _ECHO[1:]]
     segs += [_key(s) for s in _ESTIMATE[4:]]
-    starts = np.zeros(len(segs) + 1, dtype=np.int64)
-    for i, s in enumerate(segs):
-        starts[i + 1] = starts[i] + len(s)
-    return np.frombuffer(b"".join(segs), dtype=np.uint8).copy(), starts
-
-
-@nb.njit(**JIT)
-def _seg(buf: np.ndarray, pos: int, tmpl: np.ndarray, starts: np.ndarray, k: int) -> int:
-    for i in range(starts[k], starts[k + 1]):
-        buf[pos] = tmpl[i]
-        pos += 1
-    return pos
-
-
-@nb.njit(**JIT)
-def _f64(buf: np.ndarray, pos: int, x: float, fs: np.ndarray, fb: np.ndarray) -> int:
-    fs[0] = x
-    buf[pos] = 0xCB
-    for i in range(8):  # big-endian
-        buf[pos + 1 + i] = fb[7 - i]
-    return pos + 9
-
-
-@nb.njit(**JIT)
-def _int(buf: np.ndarray, pos: int, v: int, fs: np.ndarray, fb: np.ndarray) -> int:
-    """msgpack's shortest form of ``v`` (as msgspec writes a Python int)."""
-    iv = fs.view(np.int64)
-    if 0 <= v < 128:
-        buf[pos] = v
-        return pos + 1
-    if -32 <= v < 0:
-        buf[pos] = v + 256
-        return pos + 1
-    if v >= 0:
-        if v < 256:
-            code, nbytes = 0xCC, 1
-        elif v < 65536:
-            code, nbytes = 0xCD, 2
-        elif v < 4294967296:
-            code, nbytes = 0xCE, 4
-        else:
-            code, nbytes = 0xCF, 8
-    elif v >= -128:
-        code, nbytes = 0xD0, 1
-    elif v >= -32768:
-        code, nbytes = 0xD1, 2
-    elif v >= -2147483648:
-        code, nbytes = 0xD2, 4
-    else:
-        code, nbytes = 0xD3, 8
-    iv[0] = v
-    buf[pos] = code
-    for i in range(nbytes):  # big-endian, two's complement
-        buf[pos + 1 + i] = fb[nbytes - 1 - i]
-    return pos + 1 + nbytes
-
-
-@nb.njit(**JIT)
-def _bool(buf: np.ndarray, pos: int, b: bool) -> int:
-    buf[pos] = 0xC3 if b else 0xC2
-    return pos + 1
-
-
-@nb.njit(**JIT)
-def _vec(buf: np.ndarray, pos: int, a: np.ndarray, n: int, zero: bool, fs: np.ndarray, fb: np.ndarray) -> int:
-    buf[pos] = 0x90 | n  # n < 16
-    pos += 1
-    for i in range(n):
-        pos = _f64(buf, pos, 0.0 if zero else a[i], fs, fb)
-    return pos
+    return template(segs)
 
 
 @nb.njit(**JIT)

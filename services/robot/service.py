@@ -51,6 +51,8 @@ from anycontact.services.robot.config import RobotConfig
 from anycontact.services.robot.messages import ground_truth_message, robot_state_message
 from anycontact.services.robot.mode_control import ModeRequester, active_strategy, in_torque_mode
 from anycontact.services.robot.outgoing import NOT_COMMANDING, OutgoingCommand, fallback_reason
+from anycontact.services.robot.state_wire import StateWriter
+from anycontact.services.robot.state_wire import warm_up as state_writer_warm_up
 from anycontact.services.runtime import Service, ServiceContext
 
 log = logging.getLogger("anycontact.robot")
@@ -85,6 +87,9 @@ class RobotService(Service):
         self._q_now = np.zeros(self.params.n)  # this cycle's q and qd, for a command sent from the callback
         self._qd_now = np.zeros(self.params.n)
         self._mirror = np.zeros(self.params.n)
+        #: the state's payload, written from the measurement by one compiled call
+        self.state_writer = StateWriter(ctx.robot, self.params.n)
+        state_writer_warm_up(self.params.n)  # no cycle waits for its compilation
         #: wall and thread-CPU time of measurement -> state published (status ``span.robot_publish.*``)
         self._publish_span = self.span("robot_publish")
         self.backend = backend
@@ -108,7 +113,8 @@ class RobotService(Service):
         self.pub_timing = self.publisher(t.timing)
         # from inside the cycle: never block (DROP), unlike the sim bridge's ground truth (BLOCK)
         self.pub_gt = self.zs.publisher(t.ground_truth, QOS_TELEMETRY) if self.gt_every > 0 else None
-        self.subscribe(t.command(self.producer), m.TorqueCommand, self.slot.offer, span="robot_command")
+        self.subscribe(t.command(self.producer), m.TorqueCommand, self.slot.offer, span="robot_command",
+                       control_from=self.producer)
         self._live_sub = self.zs.liveliness_subscriber(t.alive(self.producer), self._on_liveliness, history=True)
         if self.backend is None:
             self.backend = make_backend(self.cfg.backend, self.period_s, self.ctx.profile.robot_params)
@@ -201,20 +207,24 @@ class RobotService(Service):
         self._qd_now[:] = qd
         self.slot.arm(self.seq, expected=commanding, deadline_ns=deadline,
                       direct=self.send_in_callback and commanding and not stopping)
-        st = robot_state_message(meas, self.ctx.robot, self.seq, qd, self.vel.cutoff_hz, self.period_s,
-                                 commanding, strategy, self._mirror)
-        st.epoch = self.epoch
-        stamps = st.stamps
-        stamps.meas_recv = t_meas
-        stamps.state_pub = time.monotonic_ns()
-        self.pub_state.put(m.encode(st))
+        t_pub = time.monotonic_ns()
+        payload = self.state_writer.encode(meas, self.seq, self.epoch, t_meas, t_pub, qd, self.vel.cutoff_hz,
+                                           self.period_s, commanding, strategy, self._mirror)
+        if payload is None:  # an integer beyond int64 (never from FRI): the message Struct's encoding
+            st = robot_state_message(meas, self.ctx.robot, self.seq, qd, self.vel.cutoff_hz, self.period_s,
+                                     commanding, strategy, self._mirror)
+            st.epoch = self.epoch
+            st.stamps.meas_recv, st.stamps.state_pub = t_meas, t_pub
+            payload = m.encode(st)
+        self.pub_state.put(payload)
         self._publish_span.record(w0, c0)
         cmd_msg, t_cmd_recv, t_sent = self.slot.take(deadline)
         reason, level = self._compose(meas, cmd_msg, t_sent, commanding, stopping, strategy)
         if not t_sent:
             assert self.backend is not None
             t_sent = self.out.clamp_and_send(self.backend)
-        self._publish_timing(st, meas, cmd_msg, t_cmd_recv, t_sent, commanding and not stopping, reason, level)
+        self._publish_timing(m.Stamps(meas_recv=t_meas, state_pub=t_pub), meas, cmd_msg, t_cmd_recv, t_sent,
+                             commanding and not stopping, reason, level)
         assert self.backend is not None
         self.modes.maybe_request(self.backend, meas, self.producer_alive, stopping)
         if self.pub_gt is not None and self.seq % self.gt_every == 0:
@@ -248,10 +258,11 @@ class RobotService(Service):
             self.out.from_controller(cmd_msg.tau, q)
         return "", 0
 
-    def _publish_timing(self, st: m.RobotState, meas: Measurement, cmd_msg: m.TorqueCommand | None,
+    def _publish_timing(self, stamps: m.Stamps, meas: Measurement, cmd_msg: m.TorqueCommand | None,
                         t_cmd_recv: int, t_sent: int, commanding: bool, reason: str, level: int) -> None:
-        """The cycle's :class:`CycleTiming` (after the send: never delays the robot)."""
-        stamps = st.stamps
+        """The cycle's :class:`CycleTiming` (after the send: never delays the robot); ``stamps``
+        the state's (measurement received, state published)."""
+        s = meas.stats
         if cmd_msg is not None:
             cs = cmd_msg.stamps
             stamps.est_recv, stamps.est_pub = cs.est_recv, cs.est_pub
@@ -260,12 +271,14 @@ class RobotService(Service):
         stamps.cmd_sent = t_sent
         used_fallback = (commanding and bool(reason)) or reason == NOT_COMMANDING
         timing = m.CycleTiming(
-            robot=self.ctx.robot, seq=st.seq, fri_seq=meas.send_seq, stamps=stamps,
+            robot=self.ctx.robot, seq=self.seq, fri_seq=meas.send_seq, stamps=stamps,
             latency=t_sent - stamps.meas_recv, deadline=self.deadline_ns,
             deadline_met=not (commanding and bool(reason)), commanding=commanding, fallback=used_fallback,
             fallback_reason=reason if used_fallback else "", fallback_level=level, misses=self.misses,
             consecutive_misses=self.consecutive, late=self.slot.late, invalid=self.slot.invalid,
-            fri_state=st.fri_state, fri_quality=st.fri_quality, fri_stats=st.fri_stats,
+            fri_state=int(meas.state), fri_quality=int(meas.quality),
+            fri_stats=m.FriStats(answer_rate=float(s.answer_rate), latency=float(s.latency), jitter=float(s.jitter),
+                                 miss_rate=float(s.miss_rate), miss_counter=int(s.miss_counter)),
         )
         with contextlib.suppress(Exception):
             self.pub_timing.put(m.encode(timing))
