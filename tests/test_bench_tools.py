@@ -69,3 +69,19 @@ def test_bench_loop_cpu_share_per_service_from_proc() -> None:
         child.wait()
     assert "launcher" in share and "burner" in share
     assert 10.0 < share["burner"] <= 105.0  # it burned up to 0.6 s of the 1.5 s window
+
+
+def test_host_speed_trace_samples_the_probe_through_a_run() -> None:
+    import time
+
+    from anycontact.bench._host import HostSpeedTrace, trace_line
+
+    with HostSpeedTrace(interval_s=0.05) as trace:
+        time.sleep(0.4)
+    s = trace.summary()
+    assert s["samples"] >= 3
+    assert 0 < s["p10_us"] <= s["p50_us"] <= s["p90_us"] <= s["max_us"] and s["cpu_p50_us"] > 0
+    assert "samples" in trace_line(s)
+    with HostSpeedTrace(interval_s=10.0) as idle:  # stopped before its first sample
+        pass
+    assert idle.summary() == {"samples": 0} and trace_line(idle.summary()) == "host probe: no sample"

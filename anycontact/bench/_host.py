@@ -109,3 +109,56 @@ def line(doc: dict[str, Any]) -> str:
     if floor:
         text += f"; Pinocchio dynamics floor p50 {floor['p50_us']:.1f} / p99 {floor['p99_us']:.1f} us per cycle"
     return text
+
+
+class HostSpeedTrace:
+    """The host's speed sampled through a run: every ``interval_s`` a fixed probe (20 products of two
+    64x64 matrices into a preallocated result, ~0.2-0.7 ms here) after the sleep, timed in wall
+    and thread-CPU time. On a shared VM the same probe's time moves by 2x over seconds with nothing
+    else running, so a run's tail figures are read against the trace of that run (:meth:`summary`).
+    A daemon thread of the benchmark's own process; ~0.05 % of a core at the default interval."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        import threading
+
+        self.interval_s = interval_s
+        self._stop = threading.Event()
+        self._wall: list[float] = []
+        self._cpu: list[float] = []
+        self._thread = threading.Thread(target=self._run, name="host-speed", daemon=True)
+
+    def _run(self) -> None:
+        rng = np.random.default_rng(0)
+        a, b, out = rng.random((64, 64)), rng.random((64, 64)), np.empty((64, 64))
+        while not self._stop.wait(self.interval_s):
+            w0, c0 = time.perf_counter_ns(), time.thread_time_ns()
+            for _ in range(20):
+                np.dot(a, b, out=out)
+            self._cpu.append((time.thread_time_ns() - c0) / 1e3)
+            self._wall.append((time.perf_counter_ns() - w0) / 1e3)
+
+    def __enter__(self) -> HostSpeedTrace:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+    def summary(self) -> dict[str, float]:
+        """The probe's wall time [µs] over the run: samples, p10 / p50 / p90 / max, and the thread-CPU
+        p50 (wall well above CPU: the probe was preempted; both up together: the host ran slower)."""
+        if not self._wall:
+            return {"samples": 0}
+        w = np.array(self._wall)
+        return {"samples": len(w), "p10_us": round(float(np.percentile(w, 10)), 1),
+                "p50_us": round(float(np.median(w)), 1), "p90_us": round(float(np.percentile(w, 90)), 1),
+                "max_us": round(float(w.max()), 1), "cpu_p50_us": round(float(np.median(self._cpu)), 1)}
+
+
+def trace_line(s: dict[str, float]) -> str:
+    """One console line of a :meth:`HostSpeedTrace.summary`."""
+    if not s.get("samples"):
+        return "host probe: no sample"
+    return (f"host probe (20 x 64x64 matmul, every s) p10/p50/p90/max {s['p10_us']:.0f}/{s['p50_us']:.0f}/"
+            f"{s['p90_us']:.0f}/{s['max_us']:.0f} us (cpu p50 {s['cpu_p50_us']:.0f}; {s['samples']} samples)")

@@ -30,7 +30,11 @@ robot_command: tag check, decode, step, encode, put) and the robot's publish pat
 thread-CPU time (``spans_us``: p50/p99 from the services' status histograms, differenced over the
 measured window, :class:`~anycontact.common.timing.SpanClock`; CPU is a 1-in-4 sample). The stamp
 hops (``compute``) are narrower: the estimator's is the step alone. Wall ≈ CPU means the span ran
-slowly rather than being preempted. JSON goes to
+slowly rather than being preempted. In the composed configurations with ``[zenoh] control_callbacks
+= "direct"`` the estimator's span contains the controller's and the command's (they run inside its
+put). Every run carries ``host_probe``: a fixed workload timed once a second through that run
+(:class:`~anycontact.bench._host.HostSpeedTrace`), because this VM's speed moves by up to 2x over
+seconds and a run's tails follow it. JSON goes to
 ``--out`` (default ``.bench/loop.json``). ``--seconds`` per configuration (default 20; the targets
 are stated for ``--full``: 60 s, i.e. 12 000 cycles at 5 ms).
 """
@@ -454,7 +458,7 @@ def main(argv: list[str]) -> int:
     configs = [c for c in args.configs.split(",") if c]
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"anycontact-bench-loop-{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
-    from anycontact.bench._host import describe, line
+    from anycontact.bench._host import HostSpeedTrace, describe, line, trace_line
 
     host = describe()
     print(line(host), flush=True)
@@ -465,29 +469,32 @@ def main(argv: list[str]) -> int:
         for cfg in configs:
             key = f"{cfg}@{period * 1e3:g}ms"
             print(f"[bench loop] {key}: {seconds:g} s ...", flush=True)
-            try:
-                bridge = ["sim_bridge"] if "sim_bridge" in load_profile(args.profile).services else []
-                if cfg == "bare":
-                    r = run_bare(args.profile, period, seconds, tmp)
-                elif cfg == "monolithic":
-                    r = run_monolithic(args.profile, period, seconds)
-                elif cfg == "monolithic-light":
-                    r = run_monolithic(args.profile, period, seconds, light=True)
-                elif cfg == "chain":
-                    r = run_launched(args.profile, period, seconds, list(CHAIN) + bridge, tmp)
-                elif cfg == "chain-light":
-                    r = run_launched(args.profile, period, seconds, ["robot", "controller", *bridge], tmp, light=True)
-                elif cfg == "composed":
-                    r = run_launched(args.profile, period, seconds, list(CHAIN) + bridge, tmp, composed=True)
-                elif cfg == "full":
-                    r = run_launched(args.profile, period, seconds, None, tmp)
-                elif cfg == "full-composed":
-                    r = run_launched(args.profile, period, seconds, None, tmp, composed=True)
-                else:
-                    raise ValueError(f"unknown config {cfg!r}")
-            except Exception as exc:
-                r = {"error": f"{type(exc).__name__}: {exc}"[:500]}
-                print(f"[bench loop] {key} FAILED: {r['error']}", flush=True)
+            with HostSpeedTrace() as trace:  # the host's speed through this run
+                try:
+                    bridge = ["sim_bridge"] if "sim_bridge" in load_profile(args.profile).services else []
+                    if cfg == "bare":
+                        r = run_bare(args.profile, period, seconds, tmp)
+                    elif cfg == "monolithic":
+                        r = run_monolithic(args.profile, period, seconds)
+                    elif cfg == "monolithic-light":
+                        r = run_monolithic(args.profile, period, seconds, light=True)
+                    elif cfg == "chain":
+                        r = run_launched(args.profile, period, seconds, list(CHAIN) + bridge, tmp)
+                    elif cfg == "chain-light":
+                        r = run_launched(args.profile, period, seconds, ["robot", "controller", *bridge], tmp,
+                                         light=True)
+                    elif cfg == "composed":
+                        r = run_launched(args.profile, period, seconds, list(CHAIN) + bridge, tmp, composed=True)
+                    elif cfg == "full":
+                        r = run_launched(args.profile, period, seconds, None, tmp)
+                    elif cfg == "full-composed":
+                        r = run_launched(args.profile, period, seconds, None, tmp, composed=True)
+                    else:
+                        raise ValueError(f"unknown config {cfg!r}")
+                except Exception as exc:
+                    r = {"error": f"{type(exc).__name__}: {exc}"[:500]}
+                    print(f"[bench loop] {key} FAILED: {r['error']}", flush=True)
+            r["host_probe"] = trace.summary()
             results["runs"][key] = r
             if "error" not in r:
                 bare = results["runs"].get(f"bare@{period * 1e3:g}ms", {}).get("hops_us", {}).get("end_to_end", {})
@@ -503,6 +510,7 @@ def main(argv: list[str]) -> int:
                         f"{h} {v['wall']['p50']:.0f}/{v['wall']['p99']:.0f} | "
                         f"{v['cpu']['p50']:.0f}/{v['cpu']['p99']:.0f}"
                         for h, v in r["spans_us"].items() if "wall" in v and "cpu" in v), flush=True)
+                print("    " + trace_line(r["host_probe"]), flush=True)
                 if r.get("cpu_percent"):
                     print("    CPU % of a core: " + "  ".join(f"{k} {v:.1f}" for k, v in r["cpu_percent"].items()),
                           flush=True)
