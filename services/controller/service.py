@@ -27,6 +27,7 @@ import time
 from typing import Any
 
 from anycontact.common import messages as m
+from anycontact.common import topics
 from anycontact.common.control.gains import GainError
 from anycontact.common.control.law import ControlInput, Law, make_law
 from anycontact.common.control.stage import ControlStage
@@ -57,10 +58,10 @@ class ControllerService(Service):
         if self.cfg.input == "estimate":
             # the view decodes only what the controller reads of the estimate (same wire format)
             self.subscribe(self.topics.estimate, m.ContactEstimateView, self.on_estimate, span="controller",
-                           control_from="estimator")
+                           control_from=topics.ESTIMATOR)
         else:
             self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="controller",
-                           control_from="robot")
+                           control_from=topics.ROBOT)
         assert self.zs is not None
         # size-checked, and a change request must carry the run key's tag (Service.queryable)
         self._queryable = self.queryable(self.topics.config(self.name), self.on_query)

@@ -46,6 +46,7 @@ import msgspec
 import numpy as np
 
 from anycontact.common import messages as m
+from anycontact.common import topics
 from anycontact.common.estimation.estimator import N_MAX_CONTACTS, ContactEstimator, ContactPoint, PointStatus
 from anycontact.common.estimation.wire import EstimateWriter
 from anycontact.common.pipeline import warm_up
@@ -143,7 +144,7 @@ class EstimatorService(Service):
             self.subscribe(self.topics.command(self.producer), m.TorqueCommand, self.on_command)
         # the view decodes only what the estimator reads of the state (same wire format, half the cost)
         self.subscribe(self.topics.state, m.RobotStateView, self.on_state, span="estimator",
-                       control_from="robot")
+                       control_from=topics.ROBOT)
 
     def extra_counters(self) -> dict[str, int]:
         return {"residual_gaps": self.estimator.residual.gaps, "detections": self.estimator.detector.onsets}

@@ -12,10 +12,17 @@ from anycontact.common import messages as m
 from anycontact.hal.interface import Measurement
 
 
+def fri_stats_message(meas: Measurement) -> m.FriStats:
+    """The KRC's own link statistics of this measurement (answer rate, latency and jitter [s], miss
+    rate, miss counter), as the state and the cycle timing carry them."""
+    s = meas.stats
+    return m.FriStats(answer_rate=float(s.answer_rate), latency=float(s.latency), jitter=float(s.jitter),
+                      miss_rate=float(s.miss_rate), miss_counter=int(s.miss_counter))
+
+
 def robot_state_message(meas: Measurement, robot: str, seq: int, qd: np.ndarray, qd_cutoff_hz: float,
                         period_s: float, commanding: bool, strategy: int, mirror: np.ndarray) -> m.RobotState:
     """The :class:`RobotState` of one cycle (``mirror``: scratch for the mirrored position)."""
-    s = meas.stats
     return m.RobotState(
         robot=robot,
         seq=seq,
@@ -34,8 +41,7 @@ def robot_state_message(meas: Measurement, robot: str, seq: int, qd: np.ndarray,
         cart_pos=meas.msr_cart_pos.tolist(),
         fri_state=int(meas.state),
         fri_quality=int(meas.quality),
-        fri_stats=m.FriStats(answer_rate=float(s.answer_rate), latency=float(s.latency), jitter=float(s.jitter),
-                             miss_rate=float(s.miss_rate), miss_counter=int(s.miss_counter)),
+        fri_stats=fri_stats_message(meas),
         control=int(meas.control),
         strategy=strategy,
         power=int(meas.power),

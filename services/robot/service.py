@@ -48,7 +48,7 @@ from anycontact.hal.backends import make_backend
 from anycontact.hal.interface import FriState, Measurement, RobotBackend
 from anycontact.services.robot.command_slot import CommandSlot
 from anycontact.services.robot.config import RobotConfig
-from anycontact.services.robot.messages import ground_truth_message, robot_state_message
+from anycontact.services.robot.messages import fri_stats_message, ground_truth_message, robot_state_message
 from anycontact.services.robot.mode_control import ModeRequester, active_strategy, in_torque_mode
 from anycontact.services.robot.outgoing import NOT_COMMANDING, OutgoingCommand, fallback_reason
 from anycontact.services.robot.state_wire import StateWriter
@@ -262,7 +262,6 @@ class RobotService(Service):
                         t_cmd_recv: int, t_sent: int, commanding: bool, reason: str, level: int) -> None:
         """The cycle's :class:`CycleTiming` (after the send: never delays the robot); ``stamps``
         the state's (measurement received, state published)."""
-        s = meas.stats
         if cmd_msg is not None:
             cs = cmd_msg.stamps
             stamps.est_recv, stamps.est_pub = cs.est_recv, cs.est_pub
@@ -277,8 +276,7 @@ class RobotService(Service):
             fallback_reason=reason if used_fallback else "", fallback_level=level, misses=self.misses,
             consecutive_misses=self.consecutive, late=self.slot.late, invalid=self.slot.invalid,
             fri_state=int(meas.state), fri_quality=int(meas.quality),
-            fri_stats=m.FriStats(answer_rate=float(s.answer_rate), latency=float(s.latency), jitter=float(s.jitter),
-                                 miss_rate=float(s.miss_rate), miss_counter=int(s.miss_counter)),
+            fri_stats=fri_stats_message(meas),
         )
         with contextlib.suppress(Exception):
             self.pub_timing.put(m.encode(timing))
