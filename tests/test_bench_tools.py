@@ -47,6 +47,27 @@ def test_bench_loop_override_parses_service_key_json_value() -> None:
             parse_override(bad)
 
 
+def test_bench_loop_analysis_times_each_miss_fallback_from_its_deadline() -> None:
+    """A miss's fallback is timed from the deadline (latency - deadline), over the misses only;
+    in-time cycles stay out of it and out of the hops' figures for misses; no miss, no figure."""
+    from anycontact.bench.loop import analyse
+    from anycontact.common import messages as m
+
+    def cycle(seq: int, latency_us: float, met: bool) -> m.CycleTiming:
+        stamps = m.Stamps(meas_recv=10**9 + seq * 5_000_000)
+        stamps.cmd_sent = stamps.meas_recv + round(latency_us * 1e3)
+        return m.CycleTiming(seq=seq, stamps=stamps, latency=round(latency_us * 1e3), deadline=3_000_000,
+                             deadline_met=met, commanding=True, fallback=not met,
+                             fallback_reason="" if met else "missing")
+
+    items = [cycle(1, 800.0, True), cycle(2, 3_250.0, False), cycle(3, 900.0, True), cycle(4, 3_050.0, False)]
+    r = analyse(items, 0.005)
+    assert r["deadline_misses"] == 2 and r["miss_reasons"] == {"missing": 2}
+    fb = r["fallback_after_deadline_us"]
+    assert fb["n"] == 2 and fb["max"] == pytest.approx(250.0) and fb["p50"] == pytest.approx(150.0)
+    assert analyse([cycle(1, 800.0, True)], 0.005)["fallback_after_deadline_us"] is None
+
+
 @pytest.mark.integration  # a child process and its CPU share over a 1.5 s window
 def test_bench_loop_cpu_share_per_service_from_proc() -> None:
     """``bench loop``'s CPU per service: a child named as a service that burns CPU shows under its

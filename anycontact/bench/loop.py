@@ -22,7 +22,9 @@ Configurations, each at every ``--periods`` value (default 5 ms and 1 ms):
 
 For each it reports, over the commanding cycles measured after the robot is in torque mode:
 cycles, deadline misses (and rate), fallbacks by reason, KRC command-mode losses, and exact p50 /
-p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend).
+p99 / p99.9 / max per hop and end to end (measurement received -> command handed to the backend);
+for the misses, how long after the deadline their fallback reached the backend
+(``fallback_after_deadline_us``: the robot loop's wake-up, the fallback and the send).
 The ratio chain/monolithic of the end-to-end p50 is the middleware's cost. Launched configurations
 also report each service's share of one core over the measured seconds (``cpu_percent``, from the
 processes' CPU time in /proc) and, per chain service, its hot callback (estimator, controller,
@@ -90,6 +92,8 @@ def analyse(items: list[m.CycleTiming], period_s: float) -> dict[str, Any]:
                 hops[name].append(tb - ta)
     # end to end over every commanding cycle (fallback cycles too: their latency is the deadline)
     hops["end_to_end"] = [t.latency for t in commanding]
+    # a miss's fallback: how long after the deadline it reached the backend
+    late = [t.latency - t.deadline for t in misses if t.stamps.cmd_sent and t.deadline]
     return {
         "period_s": period_s,
         "cycles": len(items),
@@ -100,6 +104,8 @@ def analyse(items: list[m.CycleTiming], period_s: float) -> dict[str, Any]:
         "command_mode_losses": drops,
         "hops_us": {k: {kk: (vv / 1e3 if kk != "n" else vv) for kk, vv in exact_stats(v).items()}
                     for k, v in hops.items() if v},
+        "fallback_after_deadline_us": ({k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(late).items()}
+                                       if late else None),
     }
 
 
@@ -433,10 +439,12 @@ def cpu_percent(before: dict[str, int], after: dict[str, int], seconds: float) -
 def _line(name: str, r: dict[str, Any], bare_p50: float | None = None) -> str:
     e = r["hops_us"].get("end_to_end", {})
     ratio = f"  = {e.get('p50', 0) / bare_p50:4.2f} x bare" if bare_p50 else ""
+    fb = r.get("fallback_after_deadline_us")
+    late = f"  fallback after the deadline p50 {fb['p50']:.0f} max {fb['max']:.0f} us" if fb else ""
     return (f"{name:<26} cycles {r['commanding_cycles']:6d}  misses {r['deadline_misses']:4d} "
             f"({(r['miss_rate'] or 0) * 100:6.3f} %)  e2e p50 {e.get('p50', 0):7.1f}  p99 {e.get('p99', 0):7.1f}  "
             f"p99.9 {e.get('p99.9', 0):7.1f}  max {e.get('max', 0):8.1f} us  KRC drops {r['command_mode_losses']}"
-            f"{ratio}")
+            f"{ratio}{late}")
 
 
 def main(argv: list[str]) -> int:
