@@ -116,7 +116,10 @@ def test_one_estimate_per_state_with_force_and_staleness(fabric, params: RobotPa
     received: list[m.ContactEstimate] = []
     t_next = time.monotonic()
     for k in range(1, n_cycles + 1):
-        t_next += DT  # real-time pacing: the point's age is measured on the host clock
+        # real-time pacing: the point's age is measured on the host clock. After a stall (a loaded
+        # host, the service busy) the schedule restarts from now instead of catching up back to back:
+        # a burst of cycles would make the 60 cycles after the last report shorter than 0.1 s
+        t_next = max(t_next + DT, time.monotonic())
         time.sleep(max(0.0, t_next - time.monotonic()))
         now = time.monotonic_ns()
         if k % 6 == 0 and k <= contacts_until:
