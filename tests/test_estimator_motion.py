@@ -515,6 +515,20 @@ def test_a_contacts_end_re_anchors_the_frozen_baseline(params: RobotParams) -> N
     _assert_clean_and_in_time(rec, em.replay(rec, params))
 
 
+@pytest.mark.slow
+def test_the_latch_releases_at_the_onset_level_when_the_baseline_held_an_offset(params: RobotParams) -> None:
+    """The fresh draw of seed 28 (table ±8°, 0.6 rad/s, link masses ±5 % off): an undetectable
+    link-4 step (0.32 Nm on A4) is followed by A4's baseline, and its release leaves c_A4 ≈ −0.3 Nm
+    that the next (detected) step starts from. After that step's release c_A4 still holds the offset,
+    above θ_off, and with the baseline frozen while detected the latch never clears (``release_to_
+    onset_level`` off: ~50 cycles with no push, to the run's end). Clearing it once r is back at its
+    level before the onset detects nothing outside the pushes and every detectable step within 60 ms."""
+    rec = em.step_case(params, "table", 0.6, 28, mass_error=0.05, jitter_deg=8.0)
+    held = em.replay(rec, params, EstimatorConfig(detection=DetectionConfig(release_to_onset_level=False)))
+    assert em.detected_outside_contacts(rec, held) >= 30
+    _assert_clean_and_in_time(rec, em.replay(rec, params))
+
+
 def _assert_clean_and_in_time(rec: em.Recording, tr: em.Trace) -> None:
     """Nothing detected outside the pushes, and each of the (at least 3) detectable steps within 60 ms."""
     onset_base = np.asarray(EstimatorConfig().detection.onset_base)

@@ -56,7 +56,8 @@ def test_the_row_form_is_the_estimator_before_the_diagonal_acceleration_torque(d
 
     row = EstimatorConfig(acceleration_torque="row", acceleration_torque_gain=(0.02, 0.022, 0.0, 0.01, 0.0, 0.0, 0.0),
                           # the detector of then
-                          detection=DetectionConfig(onset_excess_norm=False, release_reanchor=False))
+                          detection=DetectionConfig(onset_excess_norm=False, release_reanchor=False,
+                                                    release_to_onset_level=False))
     want = _inputs(data, "est_row_out_")
     got = golden.run_estimator(_inputs(data, "est_in_"), row)
     for key in ("detected", "isolated", "status", "rank", "link_consistent", "fit_consistent"):

@@ -59,6 +59,16 @@ Two tests run every cycle, per joint i, on the residual r [Nm]:
    past of all three, so the bound stays exact and starts again from 0. A joint still holding an
    edge may still carry the contact (the latch clears on the whole bound) and keeps its baseline.
 
+   *Release to the onset level* (``release_to_onset_level``, default; needs the edge hold): at the
+   onset the detector keeps r's level just before it (per joint, the edge test's fast filter before
+   that joint's edge, or its present value where no edge fired). Once an edge back towards that
+   level has been seen on some joint during the contact (its release), the onset latch also clears
+   when |r − level| < ``release_ratio`` · θ_onset on every joint for ``off_cycles``. Without it a
+   baseline that held an offset when the contact began (the drift of a joint whose edge hold
+   outlived the previous contact, an undetectable step it had followed) kept that offset in c after
+   the release, and the latch, whose baseline is frozen while it is set, stayed set as long as the
+   offset did (51 cycles with no push each on two of the generated step runs, docs/estimator.md).
+
    Start-up: for ``warmup_s`` after a (re)start the residual settles onto the model error (it
    starts from r = 0); meanwhile b follows r exactly and only test 1 decides.
 
@@ -159,6 +169,9 @@ class DetectionConfig(ConfigStruct, frozen=True):
     #: when a detected contact ends (needs ``edge_time_s`` > 0), b, Ȳ, M̄q̈ of every joint holding no
     #: edge restart from this cycle's r, Y, M q̈ instead of keeping their values frozen at its onset
     release_reanchor: bool = True
+    #: the onset latch also clears once r is back at its level before the onset, after an edge back
+    #: towards it was seen (module docstring; needs ``edge_time_s`` > 0)
+    release_to_onset_level: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in DETECTION_MODES:
@@ -252,7 +265,8 @@ class ContactDetector:
                                 cfg.edge_time_s, cfg.edge_ratio, cfg.edge_hold_s])
         self._cfg_i = np.array([cfg.on_cycles, cfg.off_cycles, kern.STAT_MAX if cfg.mode == "max" else kern.STAT_L2,
                                 cfg.onset_model_bound, self.regressor.dynamic, cfg.release_on_base,
-                                cfg.onset_excess_norm, cfg.release_reanchor], dtype=np.int64)
+                                cfg.onset_excess_norm, cfg.release_reanchor, cfg.release_to_onset_level],
+                                dtype=np.int64)
         #: [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio] (kernels.DF_*)
         self._state_f = np.zeros(6)
         #: [detected, onsets, absolute latch, its count, onset latch, its count] (kernels.DI_*)

@@ -490,6 +490,7 @@ def warm_up() -> None:
     track_baseline(0.01, e, e.copy(), Y, Yb, e, e.copy())
     track_baseline_row(0, 0.01, e, e.copy(), Y, Yb, e, e.copy())
     edge_hold(e, 0.005, True, False, Y, Yb.copy(), np.zeros((DV_ROWS, n)), np.zeros(11))
+    release_statistic(e, e, np.ones(n), 0.5, 0)
     a3, b3 = np.zeros((n + 1, n, 3)), np.zeros((n + 1, n, 3, 3))
     filter_link_jacobians(chain, np.ones(n), 0.005, 0, JF_ADVANCE, a3, b3, a3.copy(), b3.copy(), a3.copy(), b3.copy())
     filtered_point_jacobian(a3, b3, 3, np.zeros(3), np.zeros((3, n)))
@@ -606,7 +607,15 @@ DV_FAST, DV_FAST_MQDD, DV_EDGE_HOLD, DV_EDGE_T, DV_EDGE_ON = 10, 11, 12, 13, 14
 DV_EDGE_REF, DV_EDGE_JUMP = 15, 16
 #: after a held edge went: the release's sign (no new hold of it) and the time left of that block [s]
 DV_EDGE_BLOCK, DV_EDGE_BLOCK_T = 17, 18
-DV_ROWS = 19
+#: the fast filter's value on the last cycle the edge test was quiet (the level before an edge) [Nm],
+#: and the residual's level before the detected contact's onset [Nm]
+DV_PRE_EDGE, DV_ONSET_REF = 19, 20
+#: the sign of the edge the test fires on (±1), and per joint whether, since the onset, an edge went
+#: back towards the onset level (the contact's release seen: 1)
+DV_EDGE_SIGN, DV_RELEASE_SEEN = 21, 22
+#: whether the edge test fired on the cycle before (scratch of detector_advance)
+DV_EDGE_WAS = 23
+DV_ROWS = 24
 #: its scalars: float [elapsed, ratio_absolute, ratio_onset, isolated link, release statistic, ratio],
 #: int [detected, onsets, absolute latch state, its count, onset latch state, its count]
 DF_ELAPSED, DF_RATIO_ABS, DF_RATIO_ONSET, DF_ISOLATED, DF_RATIO_RELEASE, DF_RATIO = range(6)
@@ -619,6 +628,24 @@ DC_EPS, DC_KAPPA, DC_ISO, DC_BASELINE_T, DC_WARMUP, DC_TRACK, DC_RELEASE, DC_G0 
 DC_EDGE_T, DC_EDGE_RATIO, DC_EDGE_HOLD = 8, 9, 10
 DCI_ON, DCI_OFF, DCI_MODE, DCI_BOUND, DCI_DYNAMIC, DCI_RELEASE_BASE, DCI_EXCESS = range(7)
 DCI_REANCHOR = 7  # a contact's end re-anchors the baseline on the edge test's fast filter
+DCI_RELEASE_REF = 8  # the onset latch also clears once r is back at its level before the onset
+
+
+@nb.njit(**JIT)
+def release_statistic(r: np.ndarray, ref: np.ndarray, threshold_onset: np.ndarray, release: float,
+                      mode: int) -> float:
+    """The onset latch's second release statistic: |r − ``ref``| over ``release`` · θ_onset [-]
+    (r, ref, θ_onset [Nm]; ``ref`` the residual's level before the contact's onset), max or l2 over
+    the joints. Stricter than the statistic of c (whose θ_off scales only the base): ``ref`` is
+    the level of the onset's own instant, so the model error's change since is within the same
+    bound, and half of the whole θ_onset keeps a contact that is only partly gone latched."""
+    m = 0.0
+    s2 = 0.0
+    for i in range(r.shape[0]):
+        v = abs(r[i] - ref[i]) / (release * threshold_onset[i])
+        m = v if v > m else m
+        s2 += v * v
+    return m if mode == STAT_MAX else math.sqrt(s2)
 
 
 @nb.njit(**JIT)
@@ -659,12 +686,15 @@ def edge_hold(r: np.ndarray, dt: float, warmup: bool, detected: bool, Y: np.ndar
             V[DV_EDGE_T, i] = 0.0
             V[DV_EDGE_ON, i] = 0.0
             V[DV_EDGE_BLOCK, i] = 0.0
+            V[DV_PRE_EDGE, i] = r[i]
             for l in range(n):  # noqa: E741
                 Y_fast[i, l] = Y[i, l]
         return
     eps, kappa, ratio, hold_s = cfg_f[DC_EPS], cfg_f[DC_KAPPA], cfg_f[DC_EDGE_RATIO], cfg_f[DC_EDGE_HOLD]
     gain = 1.0 - math.exp(-dt / cfg_f[DC_EDGE_T]) if dt > 0.0 else 0.0
     for i in range(n):
+        if V[DV_EDGE_ON, i] == 0.0:  # quiet until now: the level an edge starting here jumps from
+            V[DV_PRE_EDGE, i] = V[DV_FAST, i]
         d = 0.0
         for l in range(n):  # noqa: E741
             d += abs(Y[i, l] - Y_fast[i, l])
@@ -708,6 +738,7 @@ def edge_hold(r: np.ndarray, dt: float, warmup: bool, detected: bool, Y: np.ndar
                     V[DV_EDGE_REF, i] = V[DV_FAST, i]
                     V[DV_EDGE_JUMP, i] = sign * x
         V[DV_EDGE_ON, i] = 1.0 if fires else 0.0
+        V[DV_EDGE_SIGN, i] = sign
         V[DV_FAST, i] += gain * (r[i] - V[DV_FAST, i])
         V[DV_FAST_MQDD, i] += gain * (V[DV_MQDD, i] - V[DV_FAST_MQDD, i])
         for l in range(n):  # noqa: E741
@@ -732,9 +763,21 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
     ra, ro = state_f[DF_RATIO_ABS], state_f[DF_RATIO_ONSET]
     state_f[DF_RATIO] = ra if ra > ro else ro
     was = state_i[DI_DETECTED] != 0
+    n = r.shape[0]
+    edges = cfg_f[DC_EDGE_T] > 0.0 and tracking
+    x_off = state_f[DF_RATIO_RELEASE] if cfg_i[DCI_RELEASE_BASE] else -1.0
+    released = False
+    for i in range(n):
+        released = released or V[DV_RELEASE_SEEN, i] != 0.0
+    if x_off >= 0.0 and edges and onset and was and released and cfg_i[DCI_RELEASE_REF]:
+        # once an edge went back towards the level before the onset (the contact's release seen),
+        # the contact is also gone when r is back at that level: a baseline that held an offset at
+        # the onset (drift it had not followed, an undetectable step it had) keeps that offset in c
+        # after the release, and c alone would hold the latch for as long as the offset lasts
+        x_ref = release_statistic(r, V[DV_ONSET_REF], V[DV_THR_ONSET], cfg_f[DC_RELEASE], cfg_i[DCI_MODE])
+        x_off = x_ref if x_ref < x_off else x_off
     a = latch_update(state_i, DI_LATCH_ABS, ra, 1.0, cfg_i[DCI_ON], cfg_i[DCI_OFF])
-    o = latch_update(state_i, DI_LATCH_ONSET, ro, cfg_f[DC_RELEASE], cfg_i[DCI_ON], cfg_i[DCI_OFF],
-                     state_f[DF_RATIO_RELEASE] if cfg_i[DCI_RELEASE_BASE] else -1.0)
+    o = latch_update(state_i, DI_LATCH_ONSET, ro, cfg_f[DC_RELEASE], cfg_i[DCI_ON], cfg_i[DCI_OFF], x_off)
     detected = a or o
     state_i[DI_DETECTED] = 1 if detected else 0
     if detected and not was:
@@ -746,8 +789,6 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
         for i in range(r.shape[0]):
             v = abs(V[DV_CONTACT, i]) / V[DV_THR_ONSET, i]
             track = v if v > track else track
-    n = r.shape[0]
-    edges = cfg_f[DC_EDGE_T] > 0.0 and tracking
     if edges and onset and was and not detected and cfg_i[DCI_REANCHOR]:
         # the contact is gone: r is the model error again, but the baseline frozen since the onset
         # still holds r of then, and c the mass error's drift since (within the bound, yet a next
@@ -763,7 +804,21 @@ def detector_advance(r: np.ndarray, dt: float, qdd: np.ndarray, chain: np.ndarra
                 for l in range(n):  # noqa: E741
                     Y_base[i, l] = Y[i, l]
     if edges:  # Y_base is (2n, n): rows n.. the edge test's fast filter of Y
+        for i in range(n):
+            V[DV_EDGE_WAS, i] = V[DV_EDGE_ON, i]
         edge_hold(r, dt, not onset, detected, Y, Y_base[n:], V, cfg_f)
+        if detected and not was:
+            # the level before the onset: the fast filter before the edge where the edge test fires
+            # on this contact, its present value (r 40 ms smoothed) on a quiet joint
+            for i in range(n):
+                V[DV_ONSET_REF, i] = V[DV_PRE_EDGE, i]
+                V[DV_RELEASE_SEEN, i] = 0.0
+        elif detected:
+            for i in range(n):  # an edge starting now that goes back towards the onset level: the release
+                away = V[DV_PRE_EDGE, i] - V[DV_ONSET_REF, i]
+                if (V[DV_EDGE_ON, i] != 0.0 and V[DV_EDGE_WAS, i] == 0.0
+                        and V[DV_EDGE_SIGN, i] * away < -cfg_f[DC_EDGE_RATIO] * V[DV_ONSET_BASE, i]):
+                    V[DV_RELEASE_SEEN, i] = 1.0
     if onset and not detected and track <= cfg_f[DC_TRACK] and dt > 0.0:
         # track slow model errors only while nothing is going on (frozen from the first cycle above)
         gain = 1.0 - math.exp(-dt / cfg_f[DC_BASELINE_T])
