@@ -183,6 +183,18 @@ class RobotStateView(msgspec.Struct, kw_only=True):
     in_torque_mode: bool = False
 
 
+class RobotStateClock(msgspec.Struct, kw_only=True):
+    """What the depth camera reads of a :class:`RobotState` payload: which state it is and when it
+    was measured (kinect-sim stamps its frames with it). Same wire format; decoding into this view
+    skips the rest (m.Decoder, 1 428-byte state: 1.8 against 5.0 µs on the project's host)."""
+
+    v: int = SCHEMA_VERSION
+    seq: NonNeg = 0
+    fri_seq: NonNeg = 0
+    stamps: Stamps = msgspec.field(default_factory=Stamps)
+    krc_time: Finite = 0.0  # [s]
+
+
 class ContactPoint(msgspec.Struct, kw_only=True):
     """One localised contact on the robot surface (perception)."""
 
@@ -586,5 +598,6 @@ ALL_TYPES: tuple[type[msgspec.Struct], ...] = (
     GroundTruth,
     ServiceStatus,
 )
-WIRE_TYPE.update({RobotStateView: RobotState, StateEcho: RobotState, ContactEstimateView: ContactEstimate,
+WIRE_TYPE.update({RobotStateView: RobotState, RobotStateClock: RobotState, StateEcho: RobotState,
+                  ContactEstimateView: ContactEstimate,
                   DepthFrameView: DepthFrame})

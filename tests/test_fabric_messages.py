@@ -116,7 +116,8 @@ def test_topics_layout() -> None:
 
 
 @pytest.mark.parametrize(("view", "full"),
-                         [(m.RobotStateView, m.RobotState), (m.ContactEstimateView, m.ContactEstimate)])
+                         [(m.RobotStateView, m.RobotState), (m.RobotStateClock, m.RobotState),
+                          (m.ContactEstimateView, m.ContactEstimate)])
 def test_a_view_decodes_the_same_fields_as_its_full_type(view, full) -> None:
     """A view (a consumer's subset of a stream's fields, same wire format) reads every field it has
     exactly as the full type does, and rejects what the full type rejects in those fields."""

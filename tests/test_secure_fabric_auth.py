@@ -105,7 +105,8 @@ def _longest(t: type[msgspec.Struct]) -> msgspec.Struct:
     return fill(info)
 
 
-@pytest.mark.parametrize("t", [*m.ALL_TYPES, m.RobotStateView, m.ContactEstimateView], ids=lambda t: t.__name__)
+@pytest.mark.parametrize("t", [*m.ALL_TYPES, m.RobotStateView, m.RobotStateClock, m.ContactEstimateView],
+                         ids=lambda t: t.__name__)
 def test_every_message_type_is_bounded_and_its_largest_instance_passes(t) -> None:
     bound = m.encoded_size_bound(m.WIRE_TYPE.get(t, t))
     assert bound is not None, f"{t.__name__} has an unbounded field"

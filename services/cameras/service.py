@@ -156,7 +156,7 @@ class FrameSync:
         self.repeated = 0  # picks refused: the ground truth to render was the last pick's
         self._last: m.GroundTruth | None = None  # the ground truth of the last pick
 
-    def on_state(self, st: m.RobotState) -> None:
+    def on_state(self, st: m.RobotStateClock | m.RobotState) -> None:
         stamp = int(st.stamps.meas_recv or st.stamps.state_pub)
         self._stamps.add(int(st.seq), int(st.fri_seq), stamp)
         with self._lock:
@@ -245,10 +245,11 @@ class CameraService(Service):
         self._state_arrived = threading.Event()
         self.counters["unsynced"] = 0
         self.counters["repeated"] = 0
-        self.subscribe(self.topics.state, m.RobotState, self._on_state)
+        # the view decodes only the state's seq and stamps, all the camera reads of it (1 kHz at 1 ms)
+        self.subscribe(self.topics.state, m.RobotStateClock, self._on_state)
         self.subscribe(self.topics.ground_truth, m.GroundTruth, self._on_ground_truth)
 
-    def _on_state(self, st: m.RobotState) -> None:
+    def _on_state(self, st: m.RobotStateClock) -> None:
         self._frames.on_state(st)
         self._state_arrived.set()
 

@@ -123,7 +123,7 @@ class PerceptionCore:
         self.first_located_ns = 0  # ... and the first one was located
         self.last_located_ns = 0
 
-    def on_state(self, st: m.RobotState) -> None:
+    def on_state(self, st: m.RobotStateView | m.RobotState) -> None:
         self.states.push(int(st.stamps.meas_recv or st.stamps.state_pub), int(st.seq), st.q)
 
     def on_frame(self, msg: m.DepthFrame, arrival_ns: int | None = None) -> m.ContactLocation | None:
@@ -231,7 +231,8 @@ class PerceptionService(Service):
         self._new = threading.Event()
         self.counters["dropped_frames"] = 0
         self.pub = self.publisher(self.topics.contacts)
-        self.subscribe(self.topics.state, m.RobotState, self.core.on_state)
+        # the view skips what perception does not read of the state (mass matrix, torques, Cartesian pose)
+        self.subscribe(self.topics.state, m.RobotStateView, self.core.on_state)
         # the image stays a view into the received payload (not copied into a bytes object)
         self.subscribe(self.topics.depth(str(cfg.get("camera", "camera"))), m.DepthFrameView, self._on_depth)
 
