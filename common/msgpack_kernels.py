@@ -18,6 +18,17 @@ from anycontact.common.kernels import JIT
 
 #: integers the writers take (int64); a wider one makes the caller encode the Struct instead
 INT64_END = 2**63
+#: :class:`~anycontact.common.messages.Stamps` as both writers emit it
+STAMPS_FIELDS = ("meas_recv", "state_pub", "est_recv", "est_pub", "ctrl_recv", "cmd_pub", "cmd_recv", "cmd_sent")
+
+
+def check_layout(layouts: tuple[tuple[type, tuple[str, ...]], ...], module: str) -> None:
+    """Raise at import when a Struct no longer encodes exactly the fields a writer emits, in that
+    order and with no default omitted (``layouts``: (Struct, its fields) pairs; ``module`` the
+    writer to update)."""
+    for struct, fields in layouts:
+        if struct.__struct_encode_fields__ != fields or struct.__struct_config__.omit_defaults:
+            raise RuntimeError(f"{struct.__name__} changed: update {module}")
 
 
 def map_header(n: int) -> bytes:

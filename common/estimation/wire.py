@@ -26,24 +26,22 @@ from anycontact.common.estimation import kernels as kern
 from anycontact.common.estimation.estimator import ContactEstimator
 from anycontact.common.kernels import JIT
 from anycontact.common.msgpack_kernels import INT64_END as _INT64_END
+from anycontact.common.msgpack_kernels import STAMPS_FIELDS, check_layout, template
 from anycontact.common.msgpack_kernels import bool_ as _bool
 from anycontact.common.msgpack_kernels import f64 as _f64
 from anycontact.common.msgpack_kernels import int_ as _int
 from anycontact.common.msgpack_kernels import key as _key
 from anycontact.common.msgpack_kernels import map_header as _map
 from anycontact.common.msgpack_kernels import seg as _seg
-from anycontact.common.msgpack_kernels import template
 from anycontact.common.msgpack_kernels import vec as _vec
 
 #: the fields as this writer emits them (checked against the Structs at import)
-_STAMPS = ("meas_recv", "state_pub", "est_recv", "est_pub", "ctrl_recv", "cmd_pub", "cmd_recv", "cmd_sent")
+_STAMPS = STAMPS_FIELDS
 _ECHO = ("seq", "fri_seq", "epoch", "krc_time", "period", "q", "qd", "in_torque_mode")
 _ESTIMATE = ("v", "seq", "stamps", "state", "r", "detected", "link", "point_link", "point_world", "F_hat", "observable",
              "rank", "point_age", "point_stale", "point_status", "force_valid", "isolated_link", "link_consistent",
              "fit_error", "fit_consistent", "detection_ratio", "threshold", "n_contacts", "sigma")
-for _t, _f in ((m.Stamps, _STAMPS), (m.StateEcho, _ECHO), (m.ContactEstimate, _ESTIMATE)):
-    if _t.__struct_encode_fields__ != _f or _t.__struct_config__.omit_defaults:
-        raise RuntimeError(f"{_t.__name__} changed: update anycontact.common.estimation.wire")
+check_layout(((m.Stamps, _STAMPS), (m.StateEcho, _ECHO), (m.ContactEstimate, _ESTIMATE)), __name__)
 
 
 def _template() -> tuple[np.ndarray, np.ndarray]:

@@ -23,17 +23,27 @@ import numpy as np
 
 from anycontact.common import messages as m
 from anycontact.common.kernels import JIT
-from anycontact.common.msgpack_kernels import INT64_END, bool_, f64, int_, key, map_header, seg, template, vec
+from anycontact.common.msgpack_kernels import (
+    INT64_END,
+    STAMPS_FIELDS,
+    bool_,
+    check_layout,
+    f64,
+    int_,
+    key,
+    map_header,
+    seg,
+    template,
+    vec,
+)
 from anycontact.hal.interface import Measurement
 
-_STAMPS = ("meas_recv", "state_pub", "est_recv", "est_pub", "ctrl_recv", "cmd_pub", "cmd_recv", "cmd_sent")
+_STAMPS = STAMPS_FIELDS
 _FRI_STATS = ("answer_rate", "latency", "jitter", "miss_rate", "miss_counter")
 _STATE = ("v", "robot", "seq", "fri_seq", "epoch", "stamps", "krc_time", "period", "q", "qd", "qd_cutoff_hz", "tau_J",
           "tau_ext_krc", "ft_ext_krc", "gravity", "mass_matrix", "q_cmd", "cart_pos", "fri_state", "fri_quality",
           "fri_stats", "control", "strategy", "power", "error", "warning", "in_torque_mode")
-for _t, _f in ((m.Stamps, _STAMPS), (m.FriStats, _FRI_STATS), (m.RobotState, _STATE)):
-    if _t.__struct_encode_fields__ != _f or _t.__struct_config__.omit_defaults:
-        raise RuntimeError(f"{_t.__name__} changed: update anycontact.services.robot.state_wire")
+check_layout(((m.Stamps, _STAMPS), (m.FriStats, _FRI_STATS), (m.RobotState, _STATE)), __name__)
 
 #: the measurement's float fields the state carries, in the order of :data:`_OFFSETS` rows
 _FLOAT_FIELDS = ("msr_jnt_pos", "msr_jnt_trq", "est_ext_jnt_trq", "est_ext_tcp_ft", "gravity", "mass_matrix",
