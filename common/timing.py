@@ -89,6 +89,11 @@ def exact_stats(values_ns: np.ndarray | list[float]) -> dict[str, float]:
     return out
 
 
+def exact_stats_us(values_ns: np.ndarray | list[float]) -> dict[str, float]:
+    """:func:`exact_stats` of nanosecond values in microseconds (the count ``n`` stays a count)."""
+    return {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(values_ns).items()}
+
+
 #: the hops of one cycle, as (name, from-stamp, to-stamp) over messages.Stamps fields
 HOPS: tuple[tuple[str, str, str], ...] = (
     ("robot.publish", "meas_recv", "state_pub"),

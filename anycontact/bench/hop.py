@@ -56,7 +56,7 @@ import numpy as np
 from anycontact.bench import add_rt_priority, bench_parser, write_report
 from anycontact.common import rt
 from anycontact.common.paths import child_cwd
-from anycontact.common.timing import exact_stats
+from anycontact.common.timing import exact_stats_us
 from anycontact.launcher.supervisor import free_tcp_port, free_udp_port
 
 TRANSPORTS = ("udp", "zenoh", "zenoh-direct", "zenoh-lowlatency", "zenoh-recv", "zenoh-spin", "zenoh-local",
@@ -249,14 +249,14 @@ def summarise(turns: list[list[int]], sent: int, scheduler: str, echo_cpu: list[
     """The figures of one transport over its turns: one-way latency = RTT / 2 [µs], the pings not
     echoed within the period, the far end's mean share of a core (None: same process)."""
     rtts = [r for turn in turns for r in turn]
-    one_way = exact_stats([r // 2 for r in rtts])
+    one_way = exact_stats_us([r // 2 for r in rtts])
     return {
         "scheduler": scheduler,
         "sent": sent,
         "turns": len(turns),
         "echoed_in_period": len(rtts),
         "lost_or_late": sent - len(rtts),
-        "one_way_us": {k: (v / 1e3 if k != "n" else v) for k, v in one_way.items()},
+        "one_way_us": one_way,
         "rtt_us_p50": float(np.percentile(rtts, 50)) / 1e3 if rtts else None,
         "echo_cpu_share": float(np.mean(echo_cpu)) if echo_cpu else None,
         "rtt_ns": rtts,

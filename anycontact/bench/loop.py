@@ -62,7 +62,7 @@ from anycontact.common import messages as m
 from anycontact.common import rt
 from anycontact.common.paths import child_cwd
 from anycontact.common.profile import Profile, load_profile
-from anycontact.common.timing import HOPS, exact_stats, span_stats
+from anycontact.common.timing import HOPS, exact_stats_us, span_stats
 from anycontact.common.topics import Topics
 from anycontact.common.zenoh_session import ZenohSession, ZenohSettings, peer_settings
 
@@ -102,10 +102,8 @@ def analyse(items: list[m.CycleTiming], period_s: float) -> dict[str, Any]:
         "miss_rate": len(misses) / len(commanding) if commanding else None,
         "miss_reasons": reasons,
         "command_mode_losses": drops,
-        "hops_us": {k: {kk: (vv / 1e3 if kk != "n" else vv) for kk, vv in exact_stats(v).items()}
-                    for k, v in hops.items() if v},
-        "fallback_after_deadline_us": ({k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(late).items()}
-                                       if late else None),
+        "hops_us": {k: exact_stats_us(v) for k, v in hops.items() if v},
+        "fallback_after_deadline_us": exact_stats_us(late) if late else None,
     }
 
 
@@ -304,7 +302,7 @@ def run_bare(profile_name: str, period_s: float, seconds: float, tmp: Path) -> d
     sent = round(seconds / period_s)
     return {"period_s": period_s, "cycles": sent, "commanding_cycles": len(rtt), "deadline_misses": 0,
             "miss_rate": 0.0, "miss_reasons": {}, "command_mode_losses": 0, "lost": sent - len(rtt),
-            "hops_us": {"end_to_end": {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(rtt).items()}}}
+            "hops_us": {"end_to_end": exact_stats_us(rtt)}}
 
 
 def run_launched(profile_name: str, period_s: float, seconds: float, only: list[str] | None, tmp: Path,

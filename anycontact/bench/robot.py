@@ -31,7 +31,7 @@ from anycontact.common import messages as m
 from anycontact.common.control.command_guard import CommandGuard
 from anycontact.common.estimation.velocity import VelocityFilter
 from anycontact.common.robot_params import load_robot_params
-from anycontact.common.timing import exact_stats
+from anycontact.common.timing import exact_stats_us
 from anycontact.hal.fri.codec import MsrCodec
 from anycontact.hal.fri.remote import FriRemoteBackend
 from anycontact.hal.interface import FriState, Measurement, Strategy
@@ -163,7 +163,7 @@ def main(argv: list[str]) -> int:
              ("publish_struct", lambda d, p, i: time_publish(d, p, i, struct=True)))
     for name, fn in paths:
         times = fn(datagrams, args.period, args.idle_ms / 1e3)[20:]
-        us = {k: (v / 1e3 if k != "n" else v) for k, v in exact_stats(times).items()}
+        us = exact_stats_us(times)
         results[name] = us
         print(f"robot {name:<8} p50 {us['p50']:7.1f} µs  p99 {us['p99']:7.1f}  p99.9 {us['p99.9']:7.1f}  "
               f"max {us['max']:7.1f}  ({us['n']} cycles)", flush=True)
